@@ -1,8 +1,13 @@
 # allanflow: noise characterisation of MEMS accelerometers and gyros from static recordings.
 # Table of contents: the config is validated before any rule exists; one file per stage.
+# Run as `snakemake --cores 2`: the workflow profile profiles/default (keep-going, rerun-incomplete,
+# memory per stage) is found beside this file.
 from snakemake.utils import min_version
 
 min_version("9.0")
+
+
+include: "workflow/rules/config.smk"
 
 
 configfile: "config.yaml"

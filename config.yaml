@@ -1,5 +1,5 @@
 # allanflow configuration: sensors, the sessions recorded with them, and the analysis settings.
-# Validated against workflow/schemas/config.schema.yaml before any job runs.
+# Validated against workflow/allanflow/config.schema.yaml before any job runs.
 sensors:
   mpu6050:
     model: InvenSense MPU6050 (STM32 over I2C, serial log)

@@ -74,6 +74,7 @@ def make_project(folder: Path, sessions: dict[str, Path]) -> Path:
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
     shutil.copy(REPO / "Snakefile", folder / "Snakefile")
+    shutil.copytree(REPO / "profiles", folder / "profiles")
     shutil.copytree(REPO / "workflow", folder / "workflow", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     (folder / "raw").mkdir()
     for name, log in sessions.items():
@@ -90,7 +91,7 @@ def make_project(folder: Path, sessions: dict[str, Path]) -> Path:
 
 def run_snakemake(project: Path, *args: str) -> float:
     start = time.perf_counter()
-    subprocess.run(["snakemake", "--workflow-profile", "workflow/profiles/default", *args], cwd=project, check=True,
+    subprocess.run(["snakemake", "--workflow-profile", "profiles/default", *args], cwd=project, check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     return time.perf_counter() - start
 

@@ -43,6 +43,7 @@ def make_project(root: Path, repo: Path) -> Path:
     """A copy of the workflow with three tiny sessions (20 min at 5 Hz) and a matching config."""
     root.mkdir(parents=True, exist_ok=True)
     shutil.copy(repo / "Snakefile", root / "Snakefile")
+    shutil.copytree(repo / "profiles", root / "profiles")
     shutil.copytree(repo / "workflow", root / "workflow", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     (root / "raw").mkdir()
     mpu = simulate_session(PROFILES["mpu6050"], 1200, 5.0, seed=1)

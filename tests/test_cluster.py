@@ -25,6 +25,7 @@ def demo_project(root: Path, repo: Path) -> Path:
     shutil.copy(repo / "Snakefile", root / "Snakefile")
     shutil.copy(repo / "config.yaml", root / "config.yaml")
     shutil.copytree(repo / "raw", root / "raw")
+    shutil.copytree(repo / "profiles", root / "profiles")
     shutil.copytree(repo / "workflow", root / "workflow", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     return root
 
@@ -50,7 +51,7 @@ def test_demo_on_slurm_equals_a_local_run(tmp_path, repo):
         pytest.skip(why)
     local = demo_project(tmp_path / "local", repo)
     cluster = demo_project(tmp_path / "cluster", repo)
-    result = run(local, "--workflow-profile", "workflow/profiles/default")
+    result = run(local, "--workflow-profile", "profiles/default")
     assert result.returncode == 0, result.stderr[-3000:]
     with slurm.single_node_cluster() as cluster_env:
         env = {**os.environ, **cluster_env}

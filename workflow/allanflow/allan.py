@@ -10,8 +10,6 @@ the mean.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
-
 import numpy as np
 import polars as pl
 
@@ -226,33 +224,47 @@ def empty_axis_table() -> pl.DataFrame:
     return _as_axis_rows(empty_result(), "ax")
 
 
-def run(trimmed_path: str, qc_path: str, settings: dict, out: str, threads: int = 1) -> dict:
-    """The Allan stage: trimmed.parquet -> allan.parquet (overlapping ADEV per axis, 68.3 % bounds)."""
+def run(trimmed_path: str, qc_path: str, settings: dict, out: str, threads: int = 1, kinds_out=()) -> dict:
+    """The Allan stage: trimmed.parquet -> allan.parquet (overlapping ADEV per axis, 68.3 % bounds), and
+    one table per extra kind of ``settings["kinds"]`` at the matching path of ``kinds_out``.
+
+    A failed session (or a table that breaks its schema) writes every table empty, with the reason in
+    its metadata; the fit stage carries that status on.
+    """
     import numba
 
     from allanflow.io import ColumnTable, read_json, write_table
     from allanflow.schemas import AllanTable, Trimmed, violations
 
+    kinds = list(settings.get("kinds", []))
+    if len(kinds_out) != len(kinds):
+        raise ValueError(f"allan: {len(kinds)} extra kinds in the settings but {len(kinds_out)} output paths")
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     trimmed = ColumnTable(trimmed_path)  # one axis in memory at a time
     qc = read_json(qc_path)
     meta = {"session": settings["session"], "kind": "overlapping", "taus": settings["taus"], "confidence": 0.683}
-    if qc["status"] == "fail":
-        write_table(out, empty_axis_table(), {**meta, "status": "fail", "reason": "; ".join(qc["reasons"])})
-        return meta
-    problems = violations(Trimmed, trimmed)
-    if problems:
+    if qc["status"] == "fail":  # failed upstream: said where by qc.json
+        return _write_failed(meta, "; ".join(qc["reasons"]), qc.get("stage", "qc"), out, kinds_out)
+    if problems := violations(Trimmed, trimmed):
         reason = "trimmed table violates its schema: " + "; ".join(problems)
-        write_table(out, empty_axis_table(), {**meta, "status": "fail", "reason": reason})
-        return meta
+        return _write_failed(meta, reason, "allan", out, kinds_out)
     table = axis_table(trimmed, qc["rate_hz"], settings["taus"])
-    problems = violations(AllanTable, table)
-    status = "fail" if problems else "ok"
-    meta |= {"status": status, "rate_hz": qc["rate_hz"], "m_grid": sorted(set(table["m"].to_list()))}
-    if problems:
-        meta["reason"] = "allan table violates its schema: " + "; ".join(problems)
+    if problems := violations(AllanTable, table):
+        reason = "allan table violates its schema: " + "; ".join(problems)
+        return _write_failed(meta, reason, "allan", out, kinds_out)
+    meta |= {"status": "ok", "rate_hz": qc["rate_hz"], "m_grid": sorted(set(table["m"].to_list()))}
     write_table(out, table, meta)
-    for kind in settings.get("kinds", []):
+    for kind, path in zip(kinds, kinds_out):
         extra = axis_table(trimmed, qc["rate_hz"], settings["taus"], kind)
-        write_table(Path(out).with_name(f"allan_{kind}.parquet"), extra, {**meta, "kind": kind})
+        write_table(path, extra, {**meta, "kind": kind})
+    return meta
+
+
+def _write_failed(meta: dict, reason: str, stage: str, out: str, kinds_out) -> dict:
+    """Every table of the stage empty, with the reason and the stage it arose in."""
+    from allanflow.io import write_table
+
+    meta = {**meta, "status": "fail", "reason": reason, "stage": stage}
+    for path in [out, *kinds_out]:
+        write_table(path, empty_axis_table(), meta)
     return meta

@@ -1,7 +1,9 @@
 """Command line: ``allanflow <stage>``, one subcommand per pipeline stage, plus ``simulate`` and ``validate``.
 
-Stages never end a run with a traceback on bad data: a problem with the input is written into the
-stage's outputs as a failed session (the log keeps the details), and the other sessions go on.
+Bad data is quiet, faults are loud: a problem with the input (:class:`allanflow.errors.InputError`) is
+written into the stage's outputs as a failed session saying why, and the other sessions go on; any other
+exception (a full disk, MemoryError, PermissionError, a bug) fails the job with its traceback in the
+log and leaves no partial file, so that a rerun recomputes it.
 """
 
 from __future__ import annotations
@@ -15,10 +17,6 @@ import traceback
 from allanflow import __version__
 
 log = logging.getLogger("allanflow")
-
-
-def _settings(text: str) -> dict:
-    return json.loads(text)
 
 
 def cmd_ingest(a) -> None:
@@ -47,7 +45,7 @@ def cmd_trim(a) -> None:
 def cmd_allan(a) -> None:
     from allanflow import allan
 
-    meta = allan.run(a.trimmed, a.qc, a.settings, a.out, threads=a.threads)
+    meta = allan.run(a.trimmed, a.qc, a.settings, a.out, threads=a.threads, kinds_out=a.kinds_out)
     log.info("allan: %s", meta.get("status"))
 
 
@@ -67,7 +65,7 @@ def cmd_report(a) -> None:
 def cmd_compare(a) -> None:
     from allanflow import compare
 
-    compare.run(a.results, a.sessions, a.settings, a.html, a.csv)
+    compare.run_from_inputs(a.inputs, a.html, a.csv)
 
 
 def cmd_simulate(a) -> None:
@@ -97,114 +95,160 @@ def cmd_validate(a) -> None:
 
 
 def write_failed_outputs(args, reason: str) -> bool:
-    """After an unexpected error in a per-session stage, write that stage's outputs as a failed session
-    (the traceback is in the log), so the other sessions and the comparison still complete. Returns
-    False for the stages that have no such outputs (report, compare, simulate, validate)."""
+    """After an :class:`InputError` in a per-session stage, write that stage's outputs as a failed
+    session saying why, so the other sessions and the comparison still complete. Returns False for the
+    commands that have no such outputs (report, compare, simulate, validate)."""
     from allanflow.allan import empty_axis_table
     from allanflow.checks import check
     from allanflow.ingest import empty_samples, rejects_frame
     from allanflow.io import write_json, write_table
 
-    failed = {"status": "fail", "reason": reason}
-    entry = check("internal_error", "fail", None, reason)
-    if args.command == "ingest":
-        write_table(args.samples, empty_samples(), failed)
+    stage = args.command
+    failed = {"status": "fail", "reason": reason, "stage": stage}
+    entry = check(f"{stage}_input", "fail", None, reason)
+    if stage == "ingest":
+        write_table(args.samples, empty_samples(), failed | {"session": args.settings["session"], "file": args.raw})
         rejects_frame([]).write_csv(args.rejects)
-    elif args.command == "checks":
+    elif stage == "checks":
         write_json(args.out, {**failed, "checks": [entry], "segments": [], "nominal_dt_s": None, "ingest": {}})
-    elif args.command == "trim":
+    elif stage == "trim":
         write_table(args.trimmed, empty_samples().with_columns(filled=False), failed)
         settings = args.settings
         write_json(args.qc, {"session": settings["session"], "sensor": settings["sensor_id"], "status": "fail",
-                             "reasons": [reason], "rate_hz": None, "n_samples": 0, "warmup_s": None,
+                             "stage": stage, "reasons": [reason], "rate_hz": None, "n_samples": 0, "warmup_s": None,
                              "checks": [entry], "trim": {}, "ingest": {}})  # fmt: skip
-    elif args.command == "allan":
-        write_table(args.out, empty_axis_table(), failed)
-    elif args.command == "fit":
+    elif stage == "allan":
+        meta = failed | {"session": args.settings["session"], "kind": "overlapping"}
+        for path in [args.out, *args.kinds_out]:
+            write_table(path, empty_axis_table(), meta)
+    elif stage == "fit":
         from allanflow.fit import write_failed
 
-        write_failed(args.settings, reason, args.noise, args.kalibr)
+        write_failed(args.settings, reason, args.noise, args.kalibr, stage="fit")
     else:
         return False
     return True
 
 
+OUTPUT_ARGS = ("samples", "rejects", "out", "trimmed", "qc", "noise", "kalibr", "html", "csv", "kinds_out")
+
+
+def remove_partials(args) -> None:
+    """Delete the ``.partial`` files of a failed command's outputs (Snakemake removes the outputs)."""
+    from pathlib import Path
+
+    if args.command in ("simulate", "validate"):
+        return
+    for name in OUTPUT_ARGS:
+        value = getattr(args, name, None)
+        for path in value if isinstance(value, list) else [value]:
+            if path:
+                Path(path).with_name(Path(path).name + ".partial").unlink(missing_ok=True)
+
+
+def _json_arg(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"not JSON ({err})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError("expected a JSON object")
+    return value
+
+
+SETTINGS_HELP = "JSON object: the stage's slice of the config (allanflow.config.stage_settings)"
+
+
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="allanflow", description=__doc__.splitlines()[0])
-    p.add_argument("--version", action="version", version=f"allanflow {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = argparse.ArgumentParser(
+        prog="allanflow",
+        description=__doc__.splitlines()[0],
+        epilog="Give values that may start with '-' as --option=value.",
+    )
+    p.add_argument("--version", action="version", version=f"allanflow {__version__}", help="print the version")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def stage(name, func, help_text, *args):
-        s = sub.add_parser(name, help=help_text)
+        s = sub.add_parser(name, help=help_text, description=help_text)
         s.set_defaults(func=func)
-        for arg in args:
-            s.add_argument(f"--{arg}", required=True, type=_settings if arg == "settings" else str)
+        for arg, arg_help in args:
+            kind = _json_arg if arg == "settings" else str
+            s.add_argument(f"--{arg}", required=True, type=kind, metavar=arg.upper(), help=arg_help)
         return s
 
-    stage("ingest", cmd_ingest, "raw log -> samples.parquet + rejects.csv", "raw", "settings", "samples", "rejects")
-    stage("checks", cmd_checks, "samples.parquet -> checks.json", "samples", "settings", "out")
-    stage(
-        "trim",
-        cmd_trim,
-        "samples + checks -> trimmed.parquet + qc.json",
-        "samples",
-        "checks",
-        "settings",
-        "trimmed",
-        "qc",
-    )
-    s = stage("allan", cmd_allan, "trimmed.parquet -> allan.parquet", "trimmed", "qc", "settings", "out")
-    s.add_argument("--threads", type=int, default=1)
-    stage("fit", cmd_fit, "allan.parquet -> noise.json + kalibr_imu.yaml", "allan", "qc", "settings", "noise", "kalibr")
-    stage(
-        "report",
-        cmd_report,
-        "a session's outputs -> report.html",
-        "settings",
-        "samples",
-        "rejects",
-        "qc",
-        "allan",
-        "noise",
-        "out",
-    )
-    s = sub.add_parser("compare", help="all sessions -> comparison report.html + noise_table.csv")
-    s.set_defaults(func=cmd_compare)
-    s.add_argument("--results", required=True)
-    s.add_argument("--sessions", required=True, nargs="+")
-    s.add_argument("--settings", required=True, type=_settings, help="JSON: session id -> settings")
-    s.add_argument("--html", required=True)
-    s.add_argument("--csv", required=True)
+    settings = ("settings", SETTINGS_HELP)
+    samples_in = ("samples", "samples.parquet of the session (input)")
+    qc_in = ("qc", "qc.json of the session (input)")
+    stage("ingest", cmd_ingest, "raw log -> samples.parquet + rejects.csv",
+          ("raw", "the raw log (plain or gzip), read literally"), settings,
+          ("samples", "samples.parquet to write"), ("rejects", "rejects.csv to write"))  # fmt: skip
+    stage("checks", cmd_checks, "samples.parquet -> checks.json", samples_in, settings,
+          ("out", "checks.json to write"))  # fmt: skip
+    stage("trim", cmd_trim, "samples + checks -> trimmed.parquet + qc.json", samples_in,
+          ("checks", "checks.json of the session (input)"), settings, ("trimmed", "trimmed.parquet to write"),
+          ("qc", "qc.json to write"))  # fmt: skip
+    s = stage("allan", cmd_allan, "trimmed.parquet -> allan.parquet (+ one table per extra kind)",
+              ("trimmed", "trimmed.parquet of the session (input)"), qc_in, settings,
+              ("out", "allan.parquet to write (overlapping ADEV)"))  # fmt: skip
+    s.add_argument("--kinds-out", nargs="*", default=[], metavar="PATH",
+                   help="allan_<kind>.parquet to write, one per kind in the settings, in their order")  # fmt: skip
+    s.add_argument("--threads", type=int, default=1, help="threads for the Allan kernels (default 1)")
+    stage("fit", cmd_fit, "allan.parquet -> noise.json + kalibr_imu.yaml",
+          ("allan", "allan.parquet of the session (input)"), qc_in, settings,
+          ("noise", "noise.json to write"), ("kalibr", "kalibr_imu.yaml to write"))  # fmt: skip
+    stage("report", cmd_report, "a session's outputs -> report.html", settings, samples_in,
+          ("rejects", "rejects.csv of the session (input)"), qc_in,
+          ("allan", "allan.parquet of the session (input)"), ("noise", "noise.json of the session (input)"),
+          ("out", "report.html to write"))  # fmt: skip
+    stage("compare", cmd_compare, "all sessions -> comparison report.html + noise_table.csv",
+          ("inputs", "JSON file listing each session's id, label, qc.json, noise.json and allan.parquet"),
+          ("html", "comparison report.html to write"), ("csv", "noise_table.csv to write"))  # fmt: skip
     s = sub.add_parser("simulate", help="seeded static recordings with given noise terms (or the demo raw/ files)")
     s.set_defaults(func=cmd_simulate)
     s.add_argument("--demo", metavar="DIR", help="write the four demo recordings into DIR")
-    s.add_argument("--profile", choices=["mpu6050", "a302ex"], default="mpu6050")
-    s.add_argument("--format", choices=["mpu6050-serial", "beedata", "csv"], default="mpu6050-serial")
-    s.add_argument("--duration-s", type=float, default=3 * 3600.0)
-    s.add_argument("--rate-hz", type=float, default=1 / 0.257)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--out", default="simulated.log.gz")
+    s.add_argument("--profile", choices=["mpu6050", "a302ex"], default="mpu6050", help="noise profile to simulate")
+    s.add_argument("--format", choices=["mpu6050-serial", "beedata", "csv"], default="mpu6050-serial",
+                   help="log format to write")  # fmt: skip
+    s.add_argument("--duration-s", type=float, default=3 * 3600.0, help="record length in s (default 3 h)")
+    s.add_argument("--rate-hz", type=float, default=1 / 0.257, help="sampling rate in Hz (default 1/0.257)")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--out", default="simulated.log.gz", help="file to write (gzip when it ends in .gz)")
     s = sub.add_parser("validate", help="check a config file")
     s.set_defaults(func=cmd_validate)
-    s.add_argument("config")
+    s.add_argument("config", help="the config file (YAML)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Exit status: 0 done (a bad input is a failed session, written as such), 2 a
+    config or command-line error (one line), 1 a fault of the machine or a bug (traceback in the log)."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     args = parser().parse_args(argv)
-    from allanflow.errors import ConfigError, IngestError
+    from allanflow.errors import ConfigError, InputError
 
     try:
         args.func(args)
-    except (ConfigError, IngestError) as err:
+    except ConfigError as err:
+        remove_partials(args)
         print(f"allanflow: {err}", file=sys.stderr)
         return 2
-    except Exception as err:  # noqa: BLE001 - a stage bug must still leave a readable trail in the rule's log
+    except InputError as err:
+        remove_partials(args)
+        reason = " ".join(str(err).split())
+        print(f"allanflow {args.command}: {reason}", file=sys.stderr)
+        if write_failed_outputs(args, reason):
+            return 0
+        return 2
+    except Exception:
+        # a full disk, missing memory, a permission or a bug: not the data's fault, so no failed session
+        # is written; the job fails, Snakemake removes its outputs and a rerun recomputes them
+        remove_partials(args)
         traceback.print_exc()
-        reason = f"internal error in {args.command}: {type(err).__name__}: {' '.join(str(err).split())[:200]}"
-        print(f"allanflow {args.command}: {reason} (traceback above); please report it", file=sys.stderr)
-        return 0 if write_failed_outputs(args, reason) else 1
+        print(f"allanflow {args.command}: failed (traceback above); not a problem of the input", file=sys.stderr)
+        return 1
+    except BaseException:  # interrupted (Ctrl-C, SIGTERM from Snakemake): leave nothing half-written
+        remove_partials(args)
+        raise
     return 0
 
 

@@ -16,6 +16,7 @@ import polars as pl
 from allanflow import AXES, plots
 from allanflow.report import data_uri, environment
 from allanflow.simulate import TERMS
+from allanflow.status import session_status
 
 NOISE_TABLE_SCHEMA = {
     "session": pl.Utf8, "sensor": pl.Utf8, "axis": pl.Utf8, "term": pl.Utf8, "value": pl.Float64,
@@ -104,21 +105,34 @@ def render(sessions: list[dict], table: pl.DataFrame, curves: dict) -> str:
     return environment().get_template("comparison.html.j2").render(**context)
 
 
-def run(results_dir: str, session_ids: list[str], settings: dict[str, dict], html_out: str, csv_out: str) -> None:
-    """The compare stage: every session's qc.json, noise.json, allan.parquet -> the comparison files."""
+def run_from_inputs(inputs_path: str, html_out: str, csv_out: str) -> None:
+    """The compare stage over the sessions listed in ``inputs_path`` (written by the workflow: per
+    session its id, label and the paths of its qc.json, noise.json and allan.parquet)."""
+    from allanflow.io import read_json
+
+    run(read_json(inputs_path)["sessions"], html_out, csv_out)
+
+
+def run(entries: list[dict], html_out: str, csv_out: str) -> None:
+    """The compare stage: every session's qc.json, noise.json, allan.parquet -> the comparison files.
+
+    Each session's status is its final one (:func:`allanflow.status.session_status`): a failure in allan
+    or fit shows with its stage and reason. Reads exactly the files ``entries`` name.
+    """
     from allanflow.io import read_json, read_table
 
     sessions, noises = [], []
     curves: dict[str, list] = {}
-    for sid in session_ids:
-        folder = Path(results_dir) / sid
-        qc = read_json(folder / "qc.json")
-        noise = read_json(folder / "noise.json")
-        allan, _ = read_table(folder / "allan.parquet")
+    for entry in entries:
+        sid = entry["session"]
+        qc = read_json(entry["qc"])
+        noise = read_json(entry["noise"])
+        allan, _ = read_table(entry["allan"])
         noises.append(noise)
-        reasons = qc["reasons"] or [f"{c['name']}: {c['detail']}" for c in qc["checks"] if c["status"] == "warn"]
-        sessions.append({"session": sid, "sensor": qc["sensor"], "status": qc["status"], "reasons": reasons,
-                         "label": settings.get(sid, {}).get("label", ""), "link": f"../{sid}/report.html",
+        final = session_status(qc, noise)
+        reasons = final["reasons"] or [f"{c['name']}: {c['detail']}" for c in qc["checks"] if c["status"] == "warn"]
+        sessions.append({"session": sid, "sensor": qc["sensor"], "status": final["status"], "stage": final["stage"],
+                         "reasons": reasons, "label": entry.get("label", ""), "link": f"../{sid}/report.html",
                          "warmup_s": qc.get("warmup_s"), "n_samples": qc.get("n_samples")})  # fmt: skip
         for axis in allan["axis"].unique(maintain_order=True).to_list():
             part = allan.filter(pl.col("axis") == axis).sort("tau_s")

@@ -1,10 +1,20 @@
-"""Configuration: validation against the JSON schema, cross-checks, and per-session settings.
+"""Configuration: strict reading, validation against the JSON schema, cross-checks, defaults, and the
+settings each stage is given.
 
 Used by the Snakefile (before any rule is defined) and by the CLI; no Snakemake import here.
+
+Each stage receives only the slice of the configuration it reads (:func:`stage_settings`), so Snakemake,
+which reruns a job when its parameters change, reruns exactly the stages a change concerns. The
+defaults are the schema's ``default:`` values, applied once by :func:`resolved`.
 """
 
 from __future__ import annotations
 
+import math
+import os
+import re
+import stat
+from importlib import resources
 from pathlib import Path
 
 import jsonschema
@@ -12,9 +22,96 @@ import yaml
 
 from allanflow.errors import ConfigError
 
-SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "config.schema.yaml"
-DEFAULT_WARMUP = "auto"
-DEFAULT_TAUS = 10
+STAGES = ("ingest", "checks", "trim", "allan", "fit", "report")
+# An id names a folder under results/ and appears in command lines: no leading '-' or '.', no trailing
+# newline (re.fullmatch, not a schema pattern, which Python matches with re.search and '$').
+ID_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
+RESERVED_IDS = frozenset({"comparison", "logs", "benchmarks"})  # folders of results/ itself
+MAX_CONFIG_NODES = 200_000  # values a config may expand to (a 1,000-session config holds ~10,000)
+# Snakemake reads {name} in an input path as a wildcard and <name> as a path variable: a raw path with
+# braces or angle brackets would name a different file than the one read, so it is refused.
+PATH_FORBIDDEN = re.compile(r"[{}<>\x00-\x1f\x7f]")
+TRIM_QC_KEYS = ("max_warmup_share", "min_kept_s")  # the qc thresholds the trim stage reads
+
+
+def schema() -> dict:
+    """The config schema shipped with the package (``allanflow/config.schema.yaml``)."""
+    text = resources.files("allanflow").joinpath("config.schema.yaml").read_text(encoding="utf-8")
+    return yaml.safe_load(text)
+
+
+# --- strict YAML ----------------------------------------------------------------------------------
+
+
+def read_yaml(path: str | Path) -> dict:
+    """A config file read strictly: a duplicate key, a recursive alias or an alias expansion past
+    MAX_CONFIG_NODES values is a ConfigError naming the file (and line), before anything walks it."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ConfigError(f"{path}: cannot read the config ({first})") from None
+    if node is None:
+        raise ConfigError(f"{path}: the config is empty")
+    _check_nodes(node, path)
+    try:
+        config = yaml.load(text, Loader=yaml.SafeLoader)  # noqa: S506 - SafeLoader
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: cannot read the config ({str(err).splitlines()[0]})") from None
+    if not isinstance(config, dict):
+        raise ConfigError(f"{path}: the config must be a mapping with sensors: and sessions:")
+    return config
+
+
+def _check_nodes(root: yaml.Node, path: Path) -> None:
+    """Duplicate keys and the expanded size, over the composed node graph (aliases are shared nodes,
+    so each is sized once and the walk stays linear in the file)."""
+    sizes: dict[int, int] = {}
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    open_nodes: set[int] = set()
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        children = _children(node)
+        if done:
+            open_nodes.discard(key)
+            sizes[key] = 1 + sum(sizes[id(c)] for c in children)
+            if sizes[key] > MAX_CONFIG_NODES:
+                raise ConfigError(
+                    f"{path}: the config expands to more than {MAX_CONFIG_NODES:,} values (YAML aliases?)"
+                )
+            continue
+        if key in sizes:
+            continue
+        if key in open_nodes:
+            raise ConfigError(f"{path}:{node.start_mark.line + 1}: recursive YAML alias")
+        if isinstance(node, yaml.MappingNode):
+            _check_duplicates(node, path)
+        open_nodes.add(key)
+        stack.append((node, True))
+        stack.extend((c, False) for c in children if id(c) not in sizes)
+
+
+def _children(node: yaml.Node) -> list[yaml.Node]:
+    if isinstance(node, yaml.MappingNode):
+        return [n for pair in node.value for n in pair]
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    return []
+
+
+def _check_duplicates(node: yaml.MappingNode, path: Path) -> None:
+    seen: set[str] = set()
+    for key, _value in node.value:
+        if isinstance(key, yaml.ScalarNode):
+            if key.value in seen:
+                raise ConfigError(f"{path}:{key.start_mark.line + 1}: duplicate key {key.value!r}")
+            seen.add(key.value)
+
+
+# --- validation -----------------------------------------------------------------------------------
 
 
 def _key_path(error: jsonschema.ValidationError) -> str:
@@ -27,25 +124,95 @@ def _one_line(error: jsonschema.ValidationError) -> str:
         return f"config: unknown key {', '.join(map(repr, extra))} under {_key_path(error)}"
     if error.validator == "required":
         return f"config: {_key_path(error)}: {error.message}"
-    if error.validator == "pattern" or error.validator == "propertyNames":
-        return f"config: {_key_path(error)}: id {error.instance!r} may only hold A-Z a-z 0-9 _ . -"
-    return f"config: {_key_path(error)}: {error.message}"
+    if "propertyNames" in error.schema_path:
+        return f"config: {_key_path(error)}: unknown name {str(error.instance)[:80]!r}"
+    if error.validator == "maxLength":
+        return f"config: {_key_path(error)}: longer than {error.validator_value:,} characters"
+    message = " ".join(error.message.split())
+    return f"config: {_key_path(error)}: {message[:200]}"
+
+
+def _walk(value, where: str, budget: list[int]):
+    """Every (key path, value) of a config, refusing non-string keys and a size past the bound."""
+    budget[0] -= 1
+    if budget[0] < 0:
+        raise ConfigError(f"config: expands to more than {MAX_CONFIG_NODES:,} values (YAML aliases?)")
+    yield where, value
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise ConfigError(f"config: {where or '(top level)'}: key {key!r} must be a string (quote it)")
+            yield from _walk(item, f"{where}.{key}" if where else key, budget)
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            yield from _walk(item, f"{where}[{i}]", budget)
+
+
+def _check_values(config: dict) -> None:
+    for where, value in _walk(config, "", [MAX_CONFIG_NODES]):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"config: {where}: {value} is not a finite number")
+
+
+def _check_ids(config: dict) -> None:
+    for section in ("sensors", "sessions"):
+        entries = config.get(section)
+        if not isinstance(entries, dict):
+            continue
+        folded: dict[str, str] = {}
+        for name in entries:
+            shown = repr(name)[:80]
+            if not isinstance(name, str) or not ID_PATTERN.fullmatch(name):
+                raise ConfigError(
+                    f"config: {section}: id {shown} may only hold A-Z a-z 0-9 _ . - (at most 64, not starting "
+                    f"with . or -)"
+                )
+            if name.lower() in RESERVED_IDS:
+                raise ConfigError(f"config: {section}: id {shown} is reserved (a folder of results/)")
+            if name.lower() in folded:
+                raise ConfigError(
+                    f"config: {section}: ids {folded[name.lower()]!r} and {name!r} differ only in case (one folder)"
+                )
+            folded[name.lower()] = name
+
+
+def _check_raw(sid: str, raw: str, base_dir: Path) -> None:
+    """A raw path is taken literally and must name a regular file (not a directory, FIFO or device)."""
+    key = f"config: sessions.{sid}.raw"
+    if PATH_FORBIDDEN.search(raw):
+        raise ConfigError(
+            f"{key}: {raw!r} holds braces, angle brackets or control characters, which Snakemake would "
+            f"expand; rename the file"
+        )
+    try:
+        mode = os.stat(base_dir / raw).st_mode
+    except FileNotFoundError:
+        raise ConfigError(f"{key}: file not found: {raw}") from None
+    except OSError as err:
+        raise ConfigError(f"{key}: cannot read {raw} ({err.strerror})") from None
+    if not stat.S_ISREG(mode):
+        kind = "a directory" if stat.S_ISDIR(mode) else ("a FIFO" if stat.S_ISFIFO(mode) else "not a regular file")
+        raise ConfigError(f"{key}: {raw} is {kind}, expected a regular file")
 
 
 def validate(config: dict, base_dir: str | Path = ".") -> None:
-    """Raise ConfigError on the first problem: schema, unknown sensor, or missing raw file."""
-    schema = yaml.safe_load(SCHEMA_PATH.read_text(encoding="utf-8"))
-    validator = jsonschema.Draft202012Validator(schema)
+    """Raise ConfigError on the first problem: ids, non-finite numbers, size, schema, unknown sensor,
+    raw file that is not a regular file, and the cross-checks of csv sensors."""
+    if not isinstance(config, dict):
+        raise ConfigError("config: must be a mapping with sensors: and sessions:")
+    _check_values(config)
+    _check_ids(config)
+    validator = jsonschema.Draft202012Validator(schema())
     errors = sorted(validator.iter_errors(config), key=lambda e: (len(e.absolute_path), str(e.absolute_path)))
     if errors:
         raise ConfigError(_one_line(errors[0]))
     for sid, session in config["sessions"].items():
         if session["sensor"] not in config["sensors"]:
             known = ", ".join(sorted(config["sensors"]))
-            raise ConfigError(f"config: sessions.{sid}.sensor: unknown sensor {session['sensor']!r} (known: {known})")
-        raw = Path(base_dir) / session["raw"]
-        if not raw.is_file():
-            raise ConfigError(f"config: sessions.{sid}.raw: file not found: {session['raw']}")
+            raise ConfigError(
+                f"config: sessions.{sid}.sensor: unknown sensor {session['sensor'][:80]!r} (known: {known})"
+            )
+        _check_raw(sid, session["raw"], Path(base_dir))
     for sid, sensor in config["sensors"].items():
         if sensor["format"] == "csv" and "columns" not in sensor:
             raise ConfigError(f"config: sensors.{sid}.columns: required for format csv")
@@ -54,32 +221,77 @@ def validate(config: dict, base_dir: str | Path = ".") -> None:
 
 
 def load(path: str | Path) -> dict:
-    """Read and validate a config file (paths in it are relative to the working directory)."""
-    path = Path(path)
-    try:
-        config = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError(f"{path}: cannot read the config ({str(err).splitlines()[0]})") from None
-    if not isinstance(config, dict):
-        raise ConfigError(f"{path}: the config must be a mapping with sensors: and sessions:")
+    """Read (strictly), validate and resolve a config file (its paths are relative to the working
+    directory)."""
+    config = read_yaml(path)
     validate(config)
-    return config
+    return resolved(config)
+
+
+# --- defaults and settings ------------------------------------------------------------------------
+
+
+def _with_defaults(value, node: dict):
+    """``value`` with the schema's ``default:`` filled in wherever a key is missing (recursively)."""
+    if not isinstance(value, dict) or node.get("type") != "object":
+        return value
+    out = dict(value)
+    properties = node.get("properties", {})
+    for key, sub in properties.items():
+        if key not in out and "default" in sub:
+            out[key] = _copy(sub["default"])
+    for key, item in out.items():
+        sub = properties.get(key, node.get("additionalProperties"))
+        if isinstance(sub, dict):
+            out[key] = _with_defaults(item, sub)
+    return out
+
+
+def _copy(value):
+    if isinstance(value, dict):
+        return {k: _copy(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_copy(v) for v in value]
+    return value
+
+
+def resolved(config: dict) -> dict:
+    """A validated config with every schema default applied (done once; the stages read no defaults)."""
+    return _with_defaults(config, schema())
+
+
+def stage_settings(config: dict, session_id: str, stage: str) -> dict:
+    """The slice of a resolved config that ``stage`` reads for one session (JSON-serialisable).
+
+    ingest: the sensor's reading settings and the limits; checks: the sensor and the qc thresholds;
+    trim: the warm-up and the trim thresholds; allan: taus and kinds; fit: seed and methods; report:
+    the session's identity and labels. The session and sensor ids go to every stage (they label the
+    outputs).
+    """
+    session = config["sessions"][session_id]
+    sensor = config["sensors"][session["sensor"]]
+    reading = {k: v for k, v in sensor.items() if k != "model"}  # the model is display text only
+    ids = {"session": session_id, "sensor_id": session["sensor"]}
+    if stage == "ingest":
+        return ids | {"sensor": reading, "limits": config["limits"]}
+    if stage == "checks":
+        return ids | {"sensor": reading, "qc": config["qc"]}
+    if stage == "trim":
+        return ids | {"warmup": session["warmup"], "qc": {k: config["qc"][k] for k in TRIM_QC_KEYS}}
+    if stage == "allan":
+        return ids | {"taus": config["allan"]["taus"], "kinds": config["allan"]["kinds"]}
+    if stage == "fit":
+        return ids | {"fit": config["fit"]}
+    if stage == "report":
+        return ids | {"sensor": dict(sensor), "raw": session["raw"], "label": session["label"],
+                      "warmup": session["warmup"]}  # fmt: skip
+    raise ValueError(f"stage: unknown {stage!r}, expected one of {', '.join(STAGES)}")
 
 
 def session_settings(config: dict, session_id: str) -> dict:
-    """Everything the stages need to know about one session, resolved once (JSON-serialisable)."""
-    session = config["sessions"][session_id]
-    sensor = config["sensors"][session["sensor"]]
-    allan = config.get("allan", {}) or {}
-    return {
-        "session": session_id,
-        "sensor_id": session["sensor"],
-        "sensor": dict(sensor),
-        "raw": session["raw"],
-        "label": session.get("label", ""),
-        "warmup": session.get("warmup", DEFAULT_WARMUP),
-        "taus": allan.get("taus", DEFAULT_TAUS),
-        "kinds": allan.get("kinds", []),
-        "fit": config.get("fit", {}) or {},
-        "qc": config.get("qc", {}) or {},
-    }
+    """Everything the stages know about one session (the union of their slices), defaults applied."""
+    config = resolved(config)
+    out: dict = {}
+    for stage in STAGES:
+        out |= stage_settings(config, session_id, stage)
+    return out | {"qc": config["qc"]}

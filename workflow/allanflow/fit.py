@@ -423,7 +423,8 @@ def _same_shape(fits: dict[str, PointFit]) -> list[list[str]]:
 
 
 def run(allan_path: str, qc_path: str, settings: dict, noise_out: str, kalibr_out: str) -> dict:
-    """The fit stage: allan.parquet -> noise.json and kalibr_imu.yaml."""
+    """The fit stage: allan.parquet -> noise.json and kalibr_imu.yaml (the methods of ``fit.methods``
+    beside the IEEE fit, which is always made)."""
     import numba
 
     from allanflow.io import read_json, read_table, write_json
@@ -432,21 +433,26 @@ def run(allan_path: str, qc_path: str, settings: dict, noise_out: str, kalibr_ou
     table, meta = read_table(allan_path)
     qc = read_json(qc_path)
     if meta.get("status") != "ok" or table.height == 0:
-        return write_failed(settings, meta.get("reason") or "no Allan deviation to fit", noise_out, kalibr_out)
+        reason = meta.get("reason") or "no Allan deviation to fit"
+        return write_failed(settings, reason, noise_out, kalibr_out, stage=meta.get("stage", "allan"))
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
              "method": "ieee", "status": "ok", "axes": {}}  # fmt: skip
-    noise |= fit_session(table, seed=int(settings.get("fit", {}).get("seed", 0)))
+    noise |= fit_session(table, seed=int(settings["fit"]["seed"]))
+    wanted = settings["fit"]["methods"]
+    noise["methods"] = {name: values for name, values in noise["methods"].items() if name in wanted}
     Path(kalibr_out).write_text(kalibr_yaml(noise, qc["rate_hz"]))
     write_json(noise_out, noise)
     return noise
 
 
-def write_failed(settings: dict, reason: str, noise_out: str, kalibr_out: str) -> dict:
-    """noise.json and kalibr_imu.yaml of a failed session, saying why."""
+def write_failed(settings: dict, reason: str, noise_out: str, kalibr_out: str, stage: str = "fit") -> dict:
+    """noise.json and kalibr_imu.yaml of a failed session, saying why and in which stage it failed."""
     from allanflow.io import write_json
 
+    reason = " ".join(reason.split())  # one line: it goes into a YAML comment
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
-             "method": "ieee", "status": "fail", "reason": reason, "axes": {}}  # fmt: skip
-    Path(kalibr_out).write_text(f"# no Kalibr parameters: session {settings['session']} failed: {reason}\n")
+             "method": "ieee", "status": "fail", "stage": stage, "reason": reason, "axes": {}}  # fmt: skip
+    comment = "".join(ch if ch.isprintable() else "?" for ch in reason)
+    Path(kalibr_out).write_text(f"# no Kalibr parameters: session {settings['session']} failed in {stage}: {comment}\n")
     write_json(noise_out, noise)
     return noise

@@ -17,14 +17,13 @@ import polars as pl
 from allanflow import plots
 from allanflow.fit import kalibr_parameters, model_adev, term_adev
 from allanflow.simulate import TERMS
+from allanflow.status import session_status
 from allanflow.units import GYRO_DISPLAY_UNITS, STUDY_UNITS, datasheet_units
 
-TEMPLATES = Path(__file__).parent / "templates"
-
-
 def environment() -> jinja2.Environment:
+    """Templates from the installed package (importlib.resources), autoescaped."""
     env = jinja2.Environment(
-        loader=jinja2.FileSystemLoader(TEMPLATES),
+        loader=jinja2.PackageLoader("allanflow", "templates"),
         autoescape=jinja2.select_autoescape(["html", "j2"], default=True),
         undefined=jinja2.StrictUndefined,
         trim_blocks=True,
@@ -135,7 +134,9 @@ def reject_summary(rejects: pl.DataFrame) -> list[dict]:
 def render_session(
     settings: dict, samples: pl.DataFrame, rejects: pl.DataFrame, qc: dict, allan: pl.DataFrame, noise: dict
 ) -> str:
-    """The session page as an HTML string."""
+    """The session page as an HTML string (its badge and reasons: the session's final status)."""
+    final = session_status(qc, noise)
+    qc = {**qc, "status": final["status"], "reasons": final["reasons"], "failed_stage": final["stage"]}
     ingest = qc.get("ingest", {})
     identity = {key: ingest.get(key) for key in ("dialect", "encoding", "clock", "duration_s", "n_samples")}
     identity["warmup_method"] = (qc.get("trim") or {}).get("warmup_method")

@@ -4,6 +4,7 @@ rule allan:
         qc="results/{session}/qc.json",
     output:
         allan="results/{session}/allan.parquet",
+        kinds=expand("results/{{session}}/allan_{kind}.parquet", kind=KINDS),
     log:
         "results/logs/allan/{session}.log",
     benchmark:
@@ -12,7 +13,7 @@ rule allan:
         "../envs/allanflow.yaml"
     threads: allan_threads
     params:
-        settings=settings_of,
+        settings=settings_for("allan"),
     shell:
-        "allanflow allan --trimmed {input.trimmed:q} --qc {input.qc:q} --settings {params.settings:q}"
-        " --out {output.allan:q} --threads {threads} 2> {log:q}"
+        "allanflow allan --trimmed={input.trimmed:q} --qc={input.qc:q} --settings={params.settings:q}"
+        " --out={output.allan:q} --kinds-out {output.kinds:q} --threads={threads} 2> {log:q}"

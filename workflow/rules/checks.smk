@@ -10,7 +10,7 @@ rule checks:
     conda:
         "../envs/allanflow.yaml"
     params:
-        settings=settings_of,
+        settings=settings_for("checks"),
     shell:
-        "allanflow checks --samples {input.samples:q} --settings {params.settings:q}"
-        " --out {output.checks:q} 2> {log:q}"
+        "allanflow checks --samples={input.samples:q} --settings={params.settings:q}"
+        " --out={output.checks:q} 2> {log:q}"

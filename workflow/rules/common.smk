@@ -1,10 +1,10 @@
-# Config validation, the session table, wildcard constraints and input helpers.
+# Config validation, the session table, wildcard constraints and the settings each stage reads.
 import json
 import os
 import re
 import sys
 
-from allanflow.config import ConfigError, session_settings, validate
+from allanflow.config import ConfigError, resolved, stage_settings, validate
 
 try:
     validate(config)
@@ -13,7 +13,9 @@ except ConfigError as err:
     print(err, file=sys.stderr)
     sys.exit(1)
 
-SESSIONS = sorted(config["sessions"])
+CONFIG = resolved(config)  # the schema's defaults, applied once
+SESSIONS = sorted(CONFIG["sessions"])
+KINDS = CONFIG["allan"]["kinds"]
 
 
 wildcard_constraints:
@@ -21,17 +23,17 @@ wildcard_constraints:
 
 
 def raw_file(wildcards):
-    return config["sessions"][wildcards.session]["raw"]
+    return CONFIG["sessions"][wildcards.session]["raw"]
 
 
-def settings_of(wildcards):
-    return json.dumps(session_settings(config, wildcards.session), sort_keys=True)
+def settings_for(stage):
+    """The params function of a stage's rule: only that stage's slice of the config, as JSON, so that
+    a change reruns exactly the stages that read it (Snakemake compares params)."""
 
+    def settings(wildcards):
+        return json.dumps(stage_settings(CONFIG, wildcards.session, stage), sort_keys=True)
 
-def all_settings():
-    return json.dumps(
-        {s: session_settings(config, s) for s in SESSIONS}, sort_keys=True
-    )
+    return settings
 
 
 def allan_threads(wildcards):
@@ -44,6 +46,21 @@ def allan_threads(wildcards):
 
 def session_files(name):
     return expand(f"results/{{session}}/{name}", session=SESSIONS)
+
+
+def comparison_inputs():
+    """What the comparison reads, per session: its files and its label (written to a file by the
+    compare_inputs rule, so the comparison's command line stays short for any number of sessions)."""
+    return [
+        {
+            "session": s,
+            "label": CONFIG["sessions"][s]["label"],
+            "qc": f"results/{s}/qc.json",
+            "noise": f"results/{s}/noise.json",
+            "allan": f"results/{s}/allan.parquet",
+        }
+        for s in SESSIONS
+    ]
 
 
 def get_final_output():

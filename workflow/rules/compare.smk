@@ -1,5 +1,27 @@
+localrules:
+    compare_inputs,
+
+
+rule compare_inputs:
+    # The comparison's inputs and labels as one file: its command line stays short for any number of
+    # sessions; a label change reruns only the comparison (params).
+    output:
+        inputs="results/comparison/inputs.json",
+    log:
+        "results/logs/compare/inputs.log",
+    benchmark:
+        "results/benchmarks/compare/inputs.tsv"
+    params:
+        sessions=comparison_inputs(),
+    run:
+        from allanflow.io import write_json
+
+        write_json(output.inputs, {"sessions": params.sessions})
+
+
 rule compare:
     input:
+        inputs="results/comparison/inputs.json",
         qc=session_files("qc.json"),
         noise=session_files("noise.json"),
         allan=session_files("allan.parquet"),
@@ -22,9 +44,5 @@ rule compare:
         "results/benchmarks/compare/comparison.tsv"
     conda:
         "../envs/allanflow.yaml"
-    params:
-        sessions=SESSIONS,
-        settings=all_settings(),
     shell:
-        "allanflow compare --results results --sessions {params.sessions:q}"
-        " --settings {params.settings:q} --html {output.html:q} --csv {output.csv:q} 2> {log:q}"
+        "allanflow compare --inputs={input.inputs:q} --html={output.html:q} --csv={output.csv:q} 2> {log:q}"

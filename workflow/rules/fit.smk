@@ -12,7 +12,7 @@ rule fit:
     conda:
         "../envs/allanflow.yaml"
     params:
-        settings=settings_of,
+        settings=settings_for("fit"),
     shell:
-        "allanflow fit --allan {input.allan:q} --qc {input.qc:q} --settings {params.settings:q}"
-        " --noise {output.noise:q} --kalibr {output.kalibr:q} 2> {log:q}"
+        "allanflow fit --allan={input.allan:q} --qc={input.qc:q} --settings={params.settings:q}"
+        " --noise={output.noise:q} --kalibr={output.kalibr:q} 2> {log:q}"

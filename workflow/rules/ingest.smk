@@ -11,7 +11,7 @@ rule ingest:
     conda:
         "../envs/allanflow.yaml"
     params:
-        settings=settings_of,
+        settings=settings_for("ingest"),
     shell:
-        "allanflow ingest --raw {input.raw:q} --settings {params.settings:q}"
-        " --samples {output.samples:q} --rejects {output.rejects:q} 2> {log:q}"
+        "allanflow ingest --raw={input.raw:q} --settings={params.settings:q}"
+        " --samples={output.samples:q} --rejects={output.rejects:q} 2> {log:q}"

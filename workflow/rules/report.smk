@@ -19,8 +19,8 @@ rule report:
     conda:
         "../envs/allanflow.yaml"
     params:
-        settings=settings_of,
+        settings=settings_for("report"),
     shell:
-        "allanflow report --settings {params.settings:q} --samples {input.samples:q}"
-        " --rejects {input.rejects:q} --qc {input.qc:q} --allan {input.allan:q}"
-        " --noise {input.noise:q} --out {output.html:q} 2> {log:q}"
+        "allanflow report --settings={params.settings:q} --samples={input.samples:q}"
+        " --rejects={input.rejects:q} --qc={input.qc:q} --allan={input.allan:q}"
+        " --noise={input.noise:q} --out={output.html:q} 2> {log:q}"

@@ -12,7 +12,7 @@ rule trim:
     conda:
         "../envs/allanflow.yaml"
     params:
-        settings=settings_of,
+        settings=settings_for("trim"),
     shell:
-        "allanflow trim --samples {input.samples:q} --checks {input.checks:q}"
-        " --settings {params.settings:q} --trimmed {output.trimmed:q} --qc {output.qc:q} 2> {log:q}"
+        "allanflow trim --samples={input.samples:q} --checks={input.checks:q}"
+        " --settings={params.settings:q} --trimmed={output.trimmed:q} --qc={output.qc:q} 2> {log:q}"
