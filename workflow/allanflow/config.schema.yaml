@@ -130,6 +130,6 @@ properties:
       max_rejects:
         type: integer
         minimum: 0
-        default: 5000000
+        default: 1000000
         description: "ingest stops once more lines than this are rejected and they outnumber the samples"
 

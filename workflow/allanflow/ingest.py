@@ -29,10 +29,11 @@ from allanflow.tables import (
     Layout,
     LineStore,
     MidnightUnwrap,
+    Rejects,
     TimeBase,
     iter_chunks,
     parse_table,
-    printable,
+    reject_text,
 )
 from allanflow.units import (
     MPU6050_ACCEL_LSB_PER_G,
@@ -252,8 +253,14 @@ def _bee_unit(text: str) -> str | None:
 
 
 def _bee_rate(text: str) -> float | None:
+    """The sampling rate of a BeeData header value such as '3.89 Hz' (None when it holds no number; a
+    malformed one such as '1.2.3' is an IngestError naming it)."""
     match = re.search(r"[\d.]+", text)
-    return float(match.group()) if match else None
+    if match is None:
+        return None
+    if not NUMBER.match(match.group()) or not 0 < float(match.group()) < 1e7:
+        raise IngestError(f"BeeData header: sampling rate {text.strip()[:40]!r} is not a rate in Hz")
+    return float(match.group())
 
 
 def _csv_layout(lines: list[str | None], sensor: dict, path: Path) -> tuple[Layout, int, set[int]]:
@@ -284,25 +291,33 @@ def _csv_layout(lines: list[str | None], sensor: dict, path: Path) -> tuple[Layo
 # --- entry point ----------------------------------------------------------------------------------
 
 
-def ingest(path: str | Path, sensor: dict) -> Ingested:
+def ingest(path: str | Path, sensor: dict, limits: dict | None = None) -> Ingested:
     """Read one raw log into SI samples, rejects and metadata, all in memory (see module docstring)."""
     frames: list[pl.DataFrame] = []
     rejects: list[tuple[int, str, str]] = []
-    meta = ingest_stream(path, sensor, frames.append, rejects.extend)
+    meta = ingest_stream(path, sensor, frames.append, lambda frame: rejects.extend(frame.rows()), limits)
     return Ingested(pl.concat(frames, rechunk=False) if frames else empty_samples(), rejects, meta)
 
 
-def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dict:
-    """Read one raw log chunk by chunk, handing each chunk's SI samples (a DataFrame) to ``on_samples``
-    and its rejects (line, reason, text; ascending) to ``on_rejects``; returns the metadata.
+LIMITS = {"max_line_bytes": 1 << 20, "max_samples": 90_000_000, "max_rejects": 1_000_000}  # the schema's defaults
 
-    Memory is bounded by the chunk size, whatever the size of the file.
+
+def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits: dict | None = None) -> dict:
+    """Read one raw log chunk by chunk, handing each chunk's SI samples (a DataFrame) to ``on_samples``
+    and its rejects (a DataFrame of line, reason, text; ascending) to ``on_rejects``; returns the
+    metadata.
+
+    Memory is bounded by the chunk size, whatever the file holds: a line longer than
+    ``limits["max_line_bytes"]`` is rejected without being held, and a record of more than
+    ``max_samples`` samples (or more than ``max_rejects`` rejected lines, outnumbering the samples) is
+    refused as soon as it gets there.
     """
     path = Path(path)
+    limits = LIMITS | (limits or {})
     fmt = sensor.get("format")
     if fmt not in FORMATS:
         raise IngestError(f"{path}: unknown format {fmt!r}, expected one of {', '.join(FORMATS)}")
-    chunks = iter_chunks(path)
+    chunks = iter_chunks(path, max_line_bytes=limits["max_line_bytes"])
     data = next(chunks, b"")
     if not data or (len(data) < 1 << 20 and not data.strip()):
         raise IngestError(f"{path}: file is empty")
@@ -319,14 +334,17 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
         meta |= {"dialect": dialect, "accel_unit_in": accel_unit, "gyro_unit_in": gyro_unit,
                  "accel_scale_si": accel, "gyro_scale_si": gyro}  # fmt: skip
     elif fmt == "beedata":
-        layout, first, bee, recognised = _beedata_layout(head, sensor, path)
+        try:
+            layout, first, bee, recognised = _beedata_layout(head, sensor, path)
+        except IngestError as err:
+            raise IngestError(str(err) if str(err).startswith(str(path)) else f"{path}: {err}") from None
         meta |= {"dialect": "beedata-table", "header": bee["header"], "accel_unit_in": bee["unit"]}
         if bee["rate_hz_header"]:
             meta["rate_hz_header"] = bee["rate_hz_header"]
     else:
         layout, first, recognised = _csv_layout(head, sensor, path)
         meta |= {"dialect": "csv", "accel_unit_in": sensor.get("accel_unit", "m/s^2")}
-    assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects)
+    assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
     assembler.feed(store, first, recognised)
     del store, data
     for data in chunks:
@@ -334,18 +352,21 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
     return assembler.finish()
 
 
+REJECT_BATCH = 1 << 16  # rejects turned into text and written at a time
+
+
 def _line_text(store: LineStore, index: int) -> str:
     """Line ``index`` (0-based in its chunk) as a reject's text."""
-    text = store.text(index)
-    return printable(text if text is not None else store.raw(index))
+    raw = store.raw(index)
+    return reject_text(raw, store.decode(raw))
 
 
 class _Assembler:
     """Turns parsed chunks into SI sample frames, with the time base and the accounting carried across
     chunks; line numbers are 1-based in the file."""
 
-    def __init__(self, path: Path, layout: Layout, sensor: dict, meta: dict, on_samples, on_rejects) -> None:
-        self.path, self.layout, self.meta = path, layout, meta
+    def __init__(self, path: Path, layout: Layout, sensor: dict, meta: dict, on_samples, on_rejects, limits) -> None:
+        self.path, self.layout, self.meta, self.limits = path, layout, meta, limits
         self.on_samples, self.on_rejects = on_samples, on_rejects
         self.rate_hz = sensor.get("rate_hz") or meta.get("rate_hz_header")
         self.host_time = MidnightUnwrap() if layout.host_time and "t" not in layout.quantities else None
@@ -354,7 +375,7 @@ class _Assembler:
         self.lines_before = 0
         self.previous_line: bytes | None = None  # stripped text of the last sample of the previous chunk
         self.counts = {"n_lines": 0, "n_recognised": 0, "n_samples": 0, "n_rejects": 0, "n_data_lines": 0}
-        self.first_reject: tuple[int, str, str] | None = None
+        self.first_reject: tuple[int, str] | None = None
         self.events: dict[str, list] = {"wraps": [], "resets": [], "backwards": [], "repeats": []}
         self.steps: list[tuple[float, int]] = []  # (median step in s, count) per chunk
         self.t_first: float | None = None
@@ -364,27 +385,54 @@ class _Assembler:
         """One chunk; ``first``: index of its first data line, ``recognised``: its known non-data lines."""
         parsed = parse_table(store, first, self.layout)
         self._drop_duplicate_across_chunks(store, parsed)
-        recognised = recognised | parsed.recognised
-        rejects = [(i + 1, "not a header, comment or data line", _line_text(store, i)) for i in range(first)
-                   if i + 1 not in recognised] + parsed.rejects  # fmt: skip
+        rejects = Rejects()
+        for i in range(first):
+            if i + 1 not in recognised:
+                rejects.add(i + 1, "not a header, comment or data line")
+        rejects.extend(parsed.rejects)
         kept = parsed.lines
         reset_after = [int(np.searchsorted(kept, r)) - 1 for r in parsed.resets]
         raw_t = parsed.cols.get("t")
         if self.host_time is not None:  # no device clock: the host's stamps are the time base
             raw_t = self.host_time(parsed.cols["host_t"])
         t, keep, events = self.clock.feed(raw_t, kept.size, reset_after)
-        rejects += [(int(kept[i]), "time went backwards", _line_text(store, int(kept[i]) - 1))
-                    for i in events["backwards"]]  # fmt: skip
-        rejects += [
-            (int(kept[i]), "repeated timestamp", _line_text(store, int(kept[i]) - 1)) for i in events["repeats"]
-        ]
-        rejects = [(line + self.lines_before, reason, text) for line, reason, text in sorted(rejects)]
+        for i in events["backwards"]:
+            rejects.add(int(kept[i]), "time went backwards")
+        for i in events["repeats"]:
+            rejects.add(int(kept[i]), "repeated timestamp")
         samples = self._samples(parsed, t, kept, keep)
-        self._account(store, recognised, samples, rejects, kept, events)
-        if rejects:
-            self.on_rejects(rejects)
+        lines, reasons = rejects.sorted()
+        self._account(store, len(recognised) + parsed.recognised, samples, lines, reasons, kept, events)
+        self._emit_rejects(store, lines, reasons)
         self.on_samples(samples)
         self.lines_before += len(store)
+        self._check_limits()
+
+    def _emit_rejects(self, store: LineStore, lines: np.ndarray, reasons: list[str]) -> None:
+        """The chunk's rejects as frames of REJECT_BATCH rows, their text taken from the chunk."""
+        for at in range(0, lines.size, REJECT_BATCH):
+            part = lines[at : at + REJECT_BATCH]
+            texts = [_line_text(store, int(line) - 1) for line in part]
+            frame = pl.DataFrame(
+                {"line": part + self.lines_before, "reason": reasons[at : at + REJECT_BATCH], "text": texts},
+                schema=REJECT_SCHEMA,
+            )
+            self.on_rejects(frame)
+
+    def _check_limits(self) -> None:
+        """Refuse a record past the limits as soon as it gets there, with the figures."""
+        counts, limits, path = self.counts, self.limits, self.path
+        if counts["n_samples"] > limits["max_samples"]:
+            raise IngestError(
+                f"{path}: record too large: more than {limits['max_samples']:,} samples by line "
+                f"{self.lines_before:,} (limits.max_samples; each stage holds a few columns of the record)"
+            )
+        if counts["n_rejects"] > limits["max_rejects"] and counts["n_rejects"] > counts["n_samples"]:
+            raise IngestError(
+                f"{path}: {counts['n_rejects']:,} of the first {self.lines_before:,} lines rejected against "
+                f"{counts['n_samples']:,} samples (limits.max_rejects = {limits['max_rejects']:,}); is this the "
+                f"sensor's format?"
+            )
 
     def _drop_duplicate_across_chunks(self, store: LineStore, parsed) -> None:
         """The duplicate check of the table engine, for the first sample of a chunk against the last of
@@ -395,7 +443,7 @@ class _Assembler:
         previous, self.previous_line = self.previous_line, store.raw(int(kept[-1]) - 1).strip()
         if previous is None or self.layout.time_unit_s is None or store.raw(int(kept[0]) - 1).strip() != previous:
             return
-        parsed.rejects = sorted([*parsed.rejects, (int(kept[0]), DUPLICATE, _line_text(store, int(kept[0]) - 1))])
+        parsed.rejects.add(int(kept[0]), DUPLICATE)
         parsed.lines = kept[1:]
         parsed.cols = {q: values[1:] for q, values in parsed.cols.items()}
 
@@ -421,15 +469,15 @@ class _Assembler:
         offset = self.layout.temp_offset if quantity == "temp_c" else 0.0
         return (pl.col(quantity) * factor + offset).alias(quantity)
 
-    def _account(self, store, recognised, samples, rejects, kept, events) -> None:
+    def _account(self, store, n_recognised, samples, reject_lines, reasons, kept, events) -> None:
         counts = self.counts
         counts["n_lines"] += len(store)
-        counts["n_recognised"] += len(recognised)
+        counts["n_recognised"] += n_recognised
         counts["n_samples"] += samples.height
-        counts["n_rejects"] += len(rejects)
+        counts["n_rejects"] += reject_lines.size
         counts["n_data_lines"] += kept.size
-        if self.first_reject is None and rejects:
-            self.first_reject = rejects[0]
+        if self.first_reject is None and reject_lines.size:
+            self.first_reject = (int(reject_lines[0]) + self.lines_before, reasons[0])
         line = kept + self.lines_before
         self.events["wraps"] += [{"line": int(line[i]), "bits": b} for i, b in events["wraps"]]
         self.events["resets"] += [{"line": int(line[i])} for i in events["resets"]]
@@ -452,7 +500,7 @@ class _Assembler:
             raise IngestError(f"{path}: no data line could be read ({n_rejects} rejected lines)")
         unparsed = n_rejects - len(self.events["backwards"]) - len(self.events["repeats"])
         if n < unparsed:
-            line, reason, _ = self.first_reject
+            line, reason = self.first_reject
             raise IngestError(
                 f"{path}: only {n} of {n + unparsed} data lines read as {self.meta['format']} samples "
                 f"(first reject, line {line}: {reason}); is this the sensor's format?"
@@ -516,20 +564,24 @@ def empty_samples() -> pl.DataFrame:
 
 def run(raw: str, settings: dict, samples_out: str, rejects_out: str) -> dict:
     """Ingest one session's raw file to samples.parquet and rejects.csv, streaming both (bounded memory);
-    a bad file is a failed session."""
+    a bad file is a failed session. Any other error removes the partial files and propagates."""
     from allanflow.io import CsvWriter, TableWriter, write_table
 
     samples = TableWriter(samples_out)
     rejects = CsvWriter(rejects_out, REJECT_SCHEMA)
     try:
-        meta = ingest_stream(raw, settings["sensor"], samples.write, lambda rows: rejects.write(rejects_frame(rows)))
+        meta = ingest_stream(raw, settings["sensor"], samples.write, rejects.write, settings.get("limits"))
     except IngestError as err:
         samples.abort()
         rejects.abort()
-        meta = {"status": "fail", "reason": str(err), "session": settings["session"], "file": raw}
+        meta = {"status": "fail", "reason": str(err), "stage": "ingest", "session": settings["session"], "file": raw}
         write_table(samples_out, empty_samples(), meta)
         rejects_frame([]).write_csv(rejects_out)
         return meta
+    except BaseException:
+        samples.abort()
+        rejects.abort()
+        raise
     meta = {**meta, "status": "ok", "session": settings["session"]}
     samples.close(meta)
     rejects.close()

@@ -10,7 +10,11 @@ separated, prefixed lines, non-UTF-8 text) go through the per-line classifier en
 from __future__ import annotations
 
 import gzip
+import os
 import re
+import stat
+import zlib
+from array import array
 from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -28,46 +32,124 @@ TAIL_LINES = 100  # lines near the end of a chunk found by searching back
 
 
 CHUNK_BYTES = 64 << 20  # bytes of text per chunk: large enough for polars to use both cores
-MAX_LINE_BYTES = 256 << 20  # a "line" longer than this is cut (garbage without line ends)
+CHUNK_LINES = 1 << 20  # lines per chunk at most: a chunk's per-line bookkeeping stays bounded
+READ_BYTES = 1 << 20  # bytes read at a time (at most the line limit, so a long line is seen growing)
+MAX_LINE_BYTES = 1 << 20  # default of limits.max_line_bytes: a longer line is rejected unread
 GZIP_MAGIC = b"\x1f\x8b"
+# An over-long line is replaced in the stream by this marker, its length and its first bytes (NUL
+# bytes cannot be part of a text line, so the marker never meets real data).
+TOO_LONG = b"\x00too-long\x00"
 
 
-def iter_chunks(path: str | Path, chunk_bytes: int | None = None) -> Iterator[bytes]:
-    """The file's text in pieces of about ``chunk_bytes`` that each end at a line end (gunzipped when
-    the file starts with the gzip magic), so memory stays bounded whatever the file's size.
+def open_raw(path: str | Path):
+    """A binary stream of the raw file's text (gunzipped when it starts with the gzip magic).
 
-    A piece ends after an LF, or after a CR that is not followed by LF, so a CRLF pair is never split.
+    Opened without blocking and refused unless it is a regular file, so a FIFO or a device put in
+    place of the log after the DAG was built cannot hang the stage.
     """
-    path, chunk_bytes = Path(path), chunk_bytes or CHUNK_BYTES
+    path = Path(path)
     try:
-        with open(path, "rb") as probe:
-            compressed = probe.read(2) == GZIP_MAGIC
-        stream = gzip.open(path, "rb") if compressed else open(path, "rb")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except OSError as err:
         raise IngestError(f"{path}: cannot read ({err.strerror})") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = "a directory" if stat.S_ISDIR(mode) else ("a FIFO" if stat.S_ISFIFO(mode) else "not a regular file")
+        raise IngestError(f"{path}: {kind}, expected a regular file")
+    os.set_blocking(fd, True)
+    handle = os.fdopen(fd, "rb")
+    compressed = handle.read(2) == GZIP_MAGIC
+    handle.seek(0)
+    if not compressed:
+        return handle
+    stream = gzip.GzipFile(fileobj=handle, mode="rb")
+    stream.myfileobj = handle  # closed with the gzip stream
+    return stream
+
+
+def iter_chunks(
+    path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None
+) -> Iterator[bytes]:
+    """The file's text in pieces of at most about ``chunk_bytes`` and CHUNK_LINES lines that each end at
+    a line end, so memory stays bounded whatever the file holds.
+
+    A piece ends after an LF, or after a CR that is not followed by LF, so a CRLF pair is never split.
+    A line longer than ``max_line_bytes`` is never held: it becomes a TOO_LONG marker line with its
+    length and first bytes (:func:`too_long_reason` reads it back).
+    """
+    path, chunk_bytes, limit = Path(path), chunk_bytes or CHUNK_BYTES, max_line_bytes or MAX_LINE_BYTES
+    read_bytes = min(READ_BYTES, limit, chunk_bytes)  # a line crossing a read boundary is the only one that can be long
+    stream = open_raw(path)
+    pending = bytearray()
+    tail = 0  # bytes of the unfinished line at the end of pending
+    n_lines = 0
+    long_line: list | None = None  # [first bytes, length so far] of a line being skipped
     with stream:
-        rest = b""
-        while True:
-            try:
-                block = stream.read(chunk_bytes)
-            except (OSError, EOFError, gzip.BadGzipFile) as err:
-                raise IngestError(f"{path}: broken gzip stream ({err})") from None
-            if not block:
-                if rest:
-                    yield rest
-                return
-            data = rest + block if rest else block
-            cut = _last_line_end(data)
-            if cut == 0 and len(data) < MAX_LINE_BYTES:
-                rest = data
-                continue
-            cut = cut or len(data)
-            yield data[:cut]
-            rest = data[cut:]
+        while block := _read(stream, read_bytes, path):
+            start = 0
+            end = _first_line_end(block)
+            if long_line is not None or tail + (end if end >= 0 else len(block)) > limit:
+                if long_line is None:  # the unfinished line has just grown past the limit
+                    long_line = [bytes(pending[len(pending) - tail :][: 4 * MAX_REJECT_TEXT]), tail]
+                    del pending[len(pending) - tail :]
+                    tail = 0
+                if end < 0:
+                    long_line[1] += len(block)
+                    continue
+                pending += _too_long_line(long_line[0], long_line[1] + end)
+                long_line, start = None, end
+            view = memoryview(block)[start:]
+            pending += view
+            n_lines += block.count(b"\n", start) + block.count(b"\r", start)
+            last = _last_line_end(view)
+            tail = len(view) - last if last else tail + len(view)
+            if (len(pending) >= chunk_bytes or n_lines >= CHUNK_LINES) and len(pending) > tail:
+                cut = len(pending) - tail
+                yield bytes(pending[:cut])
+                del pending[:cut]
+                n_lines = 0
+        if long_line is not None:
+            pending += _too_long_line(long_line[0], long_line[1])
+        if pending:
+            yield bytes(pending)
 
 
-def _last_line_end(data: bytes) -> int:
+def _read(stream, size: int, path: Path) -> bytes:
+    try:
+        return stream.read(size)
+    except (EOFError, gzip.BadGzipFile, zlib.error) as err:
+        raise IngestError(f"{path}: broken gzip stream ({err})") from None
+
+
+def _first_line_end(block: bytes) -> int:
+    """Index of the first LF or CR of ``block`` (-1 when there is none)."""
+    lf, cr = block.find(b"\n"), block.find(b"\r")
+    return min(lf, cr) if lf >= 0 and cr >= 0 else max(lf, cr)
+
+
+def _too_long_line(head: bytes, length: int) -> bytes:
+    return TOO_LONG + b"%d\x00" % length + head
+
+
+def too_long_reason(raw: bytes) -> str | None:
+    """The reject reason of an over-long line's marker (None for any other line)."""
+    if not raw.startswith(TOO_LONG):
+        return None
+    length = int(raw[len(TOO_LONG) :].split(b"\x00", 1)[0])
+    return f"line too long ({length:,} bytes; limits.max_line_bytes)"
+
+
+def reject_text(raw: bytes, text: str | None) -> str:
+    """A rejected line as it goes into rejects.csv: its printable start (an over-long line's first bytes)."""
+    if raw.startswith(TOO_LONG):
+        return printable(raw[len(TOO_LONG) :].split(b"\x00", 1)[1])
+    return printable(text if text is not None else raw)
+
+
+def _last_line_end(data) -> int:
     """Offset just past the last complete line end of ``data`` (0 when there is none)."""
+    data = bytes(data) if isinstance(data, memoryview) else data
     lf = data.rfind(b"\n") + 1
     cr = data.rfind(b"\r", lf, len(data) - 1) + 1  # a lone CR after the last LF, not the final byte
     return max(lf, cr)
@@ -238,16 +320,48 @@ def split_fields(text: str, layout: Layout) -> list[str]:
     return [p.strip() for p in body.split(layout.delimiter)]
 
 
+class Rejects:
+    """Rejected lines, columnar: 1-based line numbers (8 bytes each) and their reasons (a reference to
+    one shared string per distinct reason), about 16 bytes a line, so a file of garbage costs little
+    memory. The text of a reject is taken from its chunk only when it is written."""
+
+    def __init__(self) -> None:
+        self.lines = array("q")
+        self.reasons: list[str] = []
+        self._shared: dict[str, str] = {}
+
+    def add(self, line: int, reason: str) -> None:
+        self.lines.append(line)
+        self.reasons.append(self._shared.setdefault(reason, reason))
+
+    def extend(self, other: Rejects) -> None:
+        self.lines.extend(other.lines)
+        self.reasons.extend(other.reasons)  # already one string per distinct reason there
+
+    def __len__(self) -> int:
+        return len(self.lines)
+
+    def sorted(self) -> tuple[np.ndarray, list[str]]:
+        """Line numbers ascending (stable) and their reasons."""
+        lines = np.frombuffer(self.lines, dtype=np.int64) if len(self.lines) else np.zeros(0, dtype=np.int64)
+        order = np.argsort(lines, kind="stable")
+        return lines[order], [self.reasons[i] for i in order]
+
+    def __iter__(self):
+        lines, reasons = self.sorted()
+        return iter(zip(lines.tolist(), reasons))
+
+
 @dataclass
 class Parsed:
     """Result of the table engine: values per quantity (numpy arrays, or polars Series from the fast
-    path), their line numbers (1-based, ascending), rejects, recognised line numbers and the lines where
-    the header repeated (device resets)."""
+    path), their line numbers (1-based, ascending), rejects, the count of recognised non-data lines and
+    the lines where the header repeated (device resets)."""
 
     cols: dict[str, np.ndarray | pl.Series]
     lines: np.ndarray
-    rejects: list[tuple[int, str, str]]
-    recognised: set[int]
+    rejects: Rejects
+    recognised: int
     resets: list[int]
 
 
@@ -267,7 +381,7 @@ def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]
         try:
             host_t = host_seconds(stamp.group("stamp"))
         except ValueError:
-            return ("reject", f"invalid host timestamp {stamp.group('stamp')!r}", printable(text))
+            return ("reject", "invalid host timestamp", printable(text))
         stripped = stripped[stamp.end() :].strip()
     if layout.header is not None and stripped == layout.header:
         return ("reject", "header repeated mid-file (device reset?)", printable(text))
@@ -282,7 +396,7 @@ def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]
     for name, (quantity, _factor) in layout.roles.items():
         token = parts[index[name]]
         if not NUMBER.match(token):
-            return ("reject", f"field {name!r} is not a number: {token[:20]!r}", printable(text))
+            return ("reject", f"field {name!r} is not a number", printable(text))
         values[quantity] = float(token)
     if host_t is not None:
         values["host_t"] = host_t
@@ -299,24 +413,25 @@ def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout) -> P
     index = {name: i for i, name in enumerate(layout.fields)}
     cols: dict[str, list[float]] = {q: [] for q in quantities}
     kept: list[int] = []
-    rejects: list[tuple[int, str, str]] = []
-    recognised: set[int] = set()
+    rejects = Rejects()
+    recognised = 0
     resets: list[int] = []
     last = None
     for i in rows:
         i = int(i)
         raw = store.raw(i)
-        verdict = classify(store.decode(raw), raw, layout, index)
+        long_reason = too_long_reason(raw)
+        verdict = ("reject", long_reason) if long_reason else classify(store.decode(raw), raw, layout, index)
         if verdict[0] == "recognised":
-            recognised.add(i + 1)
+            recognised += 1
         elif verdict[0] == "reject":
-            rejects.append((i + 1, verdict[1], verdict[2]))
+            rejects.add(i + 1, verdict[1])
             if verdict[1] == HEADER_REPEAT:
                 resets.append(i + 1)
         elif verdict[2] == last and layout.time_unit_s is not None:
             # with a timestamp in the line an exact repeat is a logger duplicate; without one it may be
             # a quantized sensor at rest, which the stuck-output check judges instead
-            rejects.append((i + 1, DUPLICATE, printable(verdict[2])))
+            rejects.add(i + 1, DUPLICATE)
         else:
             last = verdict[2]
             for q in quantities:
@@ -367,8 +482,8 @@ def parse_table(store: LineStore, first: int, layout: Layout) -> Parsed:
     slow = parse_lines(store, np.flatnonzero(~ok) + first, layout)
     dup_rows = _duplicates(store, frame, ok, first, layout)
     ok[dup_rows] = False
-    slow.rejects += [(int(r) + first + 1, DUPLICATE, printable(store.raw(int(r) + first))) for r in dup_rows]
-    slow.rejects.sort()
+    for r in dup_rows:
+        slow.rejects.add(int(r) + first + 1, DUPLICATE)
     # the few lines the slow path kept go back in their rows, so one filter per column gives the result
     slow_rows = slow.lines - first - 1
     ok[slow_rows] = True

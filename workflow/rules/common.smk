@@ -64,7 +64,8 @@ def comparison_inputs():
 
 
 def get_final_output():
-    return session_files("report.html") + [
+    extra_kinds = [f for kind in KINDS for f in session_files(f"allan_{kind}.parquet")]
+    return session_files("report.html") + extra_kinds + [
         "results/comparison/report.html",
         "results/comparison/noise_table.csv",
     ]
