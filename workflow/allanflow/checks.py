@@ -28,13 +28,18 @@ class Policy:
     gap_fill_max_samples: int = 3  # gaps of up to this many missing samples are filled, longer ones split
     reject_warn_share: float = 0.01
     reject_fail_share: float = 0.5
-    jitter_warn_share: float = 0.05
+    jitter_warn_share: float = 0.05  # standard deviation of the intervals over the nominal interval
+    jitter_off_warn_share: float = 0.25  # share of the intervals more than 1 % off the nominal
     clock_warn_ppm: float = 2000.0
+    rate_fail_factor: float = 1.5  # timestamps contradicting the declared rate by more than this: fail
+    held_warn_share: float = 0.01  # samples repeating the previous one on every axis
+    lowpass_r1_tolerance: float = 0.2  # lag-1 autocorrelation of first differences this far above -0.5
     gravity_warn_share: float = 0.05
     gravity_fail_share: float = 0.5
     spike_mads: float = 8.0
     stuck_min_s: float = 10.0
     motion_factor: float = 10.0
+    reorient_deg: float = 2.0  # still windows whose gravity points further apart than this: a reorientation
     overrides: tuple[tuple[str, str], ...] = ()
 
     @classmethod
@@ -68,44 +73,33 @@ def apply_policy(checks: list[dict], policy: Policy) -> list[dict]:
 # --- sampling -------------------------------------------------------------------------------------
 
 
-def nominal_interval(meta: dict, sensor: dict, dt: np.ndarray) -> tuple[float, str]:
-    """Nominal sampling interval (s) and where it came from: config, file header, or the timestamps."""
+def nominal_interval(meta: dict, sensor: dict, dt: np.ndarray, gap_factor: float = 1.5) -> tuple[float, str]:
+    """Nominal sampling interval (s) and where it came from: the mean interval of the clean stretches of
+    the timestamps (see :mod:`allanflow.timing`); the config's ``rate_hz`` only when there are none."""
+    from allanflow.timing import clean_intervals
+
+    if dt.size:
+        return clean_intervals(dt, gap_factor)[0], "mean interval of the clean stretches"
     if sensor.get("rate_hz"):
         return 1.0 / float(sensor["rate_hz"]), "config rate_hz"
     if meta.get("rate_hz_header"):
         return 1.0 / float(meta["rate_hz_header"]), "file header"
-    return float(np.median(robust_subsample(dt))) if dt.size else math.nan, "median interval of the timestamps"
+    return math.nan, "no timestamps"
 
 
 def sampling_checks(t: np.ndarray, meta: dict, sensor: dict, policy: Policy) -> tuple[list[dict], np.ndarray, float]:
     """Rate, clock error, jitter, gaps and time-order checks; also returns the gap mask over intervals
-    and the nominal interval (s)."""
+    and the nominal interval (s): the mean interval of the clean stretches of the timestamps."""
+    from allanflow.timing import clean_intervals, jitter_check, rate_checks
+
     dt = np.diff(t)
-    nominal, source = nominal_interval(meta, sensor, dt)
-    out = []
     if dt.size == 0:
-        return [check("sampling_rate", "fail", None, "fewer than two samples")], np.zeros(0, dtype=bool), nominal
-    gaps = dt > policy.gap_factor * nominal
-    regular = ~gaps if gaps.any() and not gaps.all() else np.ones(dt.size, dtype=bool)
-    measured = 1.0 / float(np.mean(dt, where=regular))
-    ppm = (measured * nominal - 1.0) * 1e6
-    clock_status = (
-        "warn" if source != "median interval of the timestamps" and abs(ppm) > policy.clock_warn_ppm else "pass"
-    )
-    out.append(
-        check(
-            "sampling_rate",
-            "pass",
-            measured,
-            f"{measured:.6g} Hz from the timestamps; nominal {1 / nominal:.6g} Hz ({source})",
-        )
-    )
-    out.append(check("clock_error_ppm", clock_status, ppm, f"{ppm:+.0f} ppm of the measured against the nominal rate"))
-    sample = robust_subsample(dt)[robust_subsample(regular)]  # the regular intervals, strided
-    spread = 1.4826 * float(np.median(np.abs(sample - np.median(sample))))
-    share = spread / nominal
-    out.append(check("jitter", "warn" if share > policy.jitter_warn_share else "pass", spread,
-                     f"robust spread of the interval {spread * 1e3:.3g} ms = {share:.2%} of the interval"))  # fmt: skip
+        return [check("sampling_rate", "fail", None, "fewer than two samples")], np.zeros(0, dtype=bool), math.nan
+    nominal, gaps, jittery = clean_intervals(dt, policy.gap_factor)
+    generated = meta.get("clock") == "config rate_hz"  # times made from rate_hz: nothing to compare
+    config_hz = None if generated else sensor.get("rate_hz")
+    out = rate_checks(nominal, config_hz, None if generated else meta.get("rate_hz_header"), policy, check)
+    out.append(jitter_check(dt, ~gaps, nominal, jittery, policy, check))
     missing = np.round(dt[gaps] / nominal) - 1
     where = np.flatnonzero(gaps)
     detail = (
@@ -224,14 +218,10 @@ def axis_checks(axis: str, y: np.ndarray, t: np.ndarray, rate_hz: float, sensor:
     run, start = longest_run(y)
     run_s = run / rate_hz
     status = "warn" if run_s > policy.stuck_min_s and run > 50 else "pass"
-    out.append(
-        check(
-            f"stuck:{axis}",
-            status,
-            run,
-            f"longest run of identical values: {run} samples ({run_s:.3g} s) from t = {t[start]:.3f} s",
-        )
-    )
+    detail = f"longest run of identical values: {run} samples ({run_s:.3g} s) from t = {t[start]:.3f} s"
+    if run >= DEAD_SHARE * y.size and y.size > 50:
+        status, detail = "fail", f"dead sensor: {detail}, {run / y.size:.1%} of the record; nothing is fitted"
+    out.append(check(f"stuck:{axis}", status, run, detail))
     levels = distinct_values(y)
     steps = np.diff(levels)
     quantum = float(np.min(steps)) if steps.size else 0.0
@@ -241,6 +231,90 @@ def axis_checks(axis: str, y: np.ndarray, t: np.ndarray, rate_hz: float, sensor:
                      f"{levels.size} distinct values, smallest step {quantum:.3g}, white noise {noise:.3g} per sample"))  # fmt: skip
     out.append(spike_check(axis, y, t, policy))
     return out
+
+
+DEAD_SHARE = 0.9  # one value over this share of the record: the axis is dead, not quiet
+
+
+def lag1_of_differences(y: np.ndarray) -> float:
+    """Lag-1 autocorrelation of the first differences of (the first ROBUST_POINTS of) y: -0.5 for white
+    noise, closer to 0 (or above) for an output low-pass filtered inside the sensor."""
+    d = np.diff(np.asarray(y[: ROBUST_POINTS + 1], dtype=np.float64))
+    d -= d.mean()
+    power = float(np.dot(d, d))
+    return float(np.dot(d[1:], d[:-1]) / power) if power > 0 else -0.5
+
+
+def lag1(y: np.ndarray) -> float:
+    """Lag-1 autocorrelation of (the first ROBUST_POINTS of) y with its local median removed."""
+    z = np.asarray(y[:ROBUST_POINTS], dtype=np.float64)
+    z = z - local_median(z)
+    power = float(np.dot(z, z))
+    return float(np.dot(z[1:], z[:-1]) / power) if power > 0 else 0.0
+
+
+def filter_time_constant(r1_diff: float, r1_signal: float, rate_hz: float) -> float:
+    """Time constant (s) of a first-order low-pass that explains the lag-1 autocorrelations: a first-order
+    filter y_k = a y_k-1 + (1 - a) x_k of white noise gives r1 of the differences -(1 - a)/2; a stronger
+    filter (differences correlated positively) is read from the signal's own lag-1 autocorrelation a."""
+    a = 1.0 + 2.0 * r1_diff if r1_diff < 0 else r1_signal
+    if not 0 < a < 1:
+        return 0.0 if a <= 0 else math.inf
+    return -1.0 / (rate_hz * math.log(a))
+
+
+def lowpass_check(axis: str, y: np.ndarray, rate_hz: float, policy: Policy) -> tuple[dict, float]:
+    """Whether the output is low-pass filtered, as an effective bandwidth; also the time constant (s)."""
+    r1 = lag1_of_differences(y)
+    if r1 <= -0.5 + policy.lowpass_r1_tolerance:
+        return check(f"bandwidth:{axis}", "pass", r1,
+                     f"lag-1 autocorrelation of the first differences {r1:+.3f} (white noise: -0.5)"), 0.0  # fmt: skip
+    time_constant = filter_time_constant(r1, lag1(y), rate_hz)
+    bandwidth = 1.0 / (4.0 * time_constant) if time_constant > 0 else math.inf
+    detail = (
+        f"lag-1 autocorrelation of the first differences {r1:+.3f}, not the -0.5 of white noise: the output is "
+        f"low-pass filtered, time constant about {time_constant:.3g} s, effective noise bandwidth "
+        f"{bandwidth:.3g} Hz of the {rate_hz / 2:.3g} Hz Nyquist band; τ below about 10 time constants "
+        "does not follow the white-noise line"
+    )
+    return check(f"bandwidth:{axis}", "warn", r1, detail), time_constant
+
+
+def held_check(same: np.ndarray | None, t: np.ndarray, policy: Policy) -> dict:
+    """Samples that repeat the previous sample on every axis (a held value of an event-driven logger)."""
+    if same is None or same.size == 0:
+        return check("held_samples", "pass", 0, "no samples to compare")
+    count = int(np.count_nonzero(same))
+    share = count / (same.size + 1)
+    edges = np.diff(np.concatenate(([0], same.astype(np.int8), [0])))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    detail = f"{count} samples ({share:.2%}) repeat the previous sample on every axis, in {starts.size} runs"
+    if count:
+        k = int(np.argmax(stops - starts))
+        detail += f"; the longest {int(stops[k] - starts[k])} repeats from t = {t[starts[k]]:.3f} s"
+    return check("held_samples", "warn" if share > policy.held_warn_share else "pass", count, detail)
+
+
+def window_means(y: np.ndarray, window: int) -> np.ndarray:
+    """Mean of each whole window of ``window`` samples."""
+    n_win = y.size // window
+    return np.concatenate(
+        [np.zeros(0)]
+        + [y[lo * window : min(n_win, lo + 4096) * window].reshape(-1, window).mean(axis=1) for lo in range(0, n_win, 4096)]
+    )
+
+
+def window_gravity(means: dict[str, np.ndarray], moving: set[int]) -> dict[str, float] | None:
+    """Mean accelerometer vector for the gravity check: per still window its magnitude is what the
+    sensor reads, so the median window's vector is used (a reorientation does not average two directions)."""
+    if len(means) != 3 or min(m.size for m in means.values()) == 0:
+        return None
+    vectors = np.column_stack(list(means.values()))
+    still = np.array([i not in moving for i in range(vectors.shape[0])])
+    vectors = vectors[still] if still.any() else vectors
+    magnitude = np.linalg.norm(vectors, axis=1)
+    k = int(np.argsort(magnitude)[magnitude.size // 2])
+    return dict(zip(means, vectors[k].tolist()))
 
 
 SPIKE_BLOCK = 101  # samples per block of the local median
@@ -374,21 +448,36 @@ def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
     out += sampling
     rate_hz = 1.0 / nominal
     window = max(10, int(round(60 * rate_hz)))
-    means: dict[str, float] = {}
+    means: dict[str, np.ndarray] = {}
     moving: set[int] = set()
+    same: np.ndarray | None = None
+    filters: dict[str, float] = {}
     for axis in [a for a in AXES if a in samples.columns]:  # each axis is read once, for all its checks
         y = samples[axis].to_numpy()
         out += axis_checks(axis, y, t, rate_hz, sensor, policy)
+        bandwidth, filters[axis] = lowpass_check(axis, y, rate_hz, policy)
+        out.append(bandwidth)
         if axis in ACCEL_AXES:
-            means[axis] = float(np.mean(y))
+            means[axis] = window_means(y, window) if t.size >= window * MIN_MOTION_WINDOWS else np.array([np.mean(y)])
         moving |= motion_windows(y, window, policy)
-    out += gravity_checks(means, sensor, policy)
+        repeats = y[1:] == y[:-1]
+        same = repeats if same is None else (same & repeats)
+    out.append(held_check(same, t, policy))
+    gravity_means = window_gravity(means, moving)
+    out += gravity_checks(gravity_means or {}, sensor, policy)
     out += motion_check(moving, t, window, policy)
     if "temp_c" in samples.columns:
         out.append(temperature_check(samples["temp_c"].to_numpy()))
     out = apply_policy(out, policy)
     segs = segments(t, gaps, nominal, meta, samples["line"].to_numpy(), policy) if t.size > 1 else []
-    return {"status": worst(c["status"] for c in out), "checks": out, "segments": segs, "nominal_dt_s": nominal}
+    windows = {
+        "window": window,
+        "moving": sorted(moving),
+        "accel_means": np.column_stack(list(means.values())).tolist() if len(means) == 3 and means["ax"].size > 1 else [],
+    }
+    return {"status": worst(c["status"] for c in out), "checks": out, "segments": segs, "nominal_dt_s": nominal,
+            "windows": windows, "filter_time_constant_s": filters, "reorient_deg": policy.reorient_deg,
+            "gravity": float(sensor.get("gravity", STANDARD_GRAVITY))}  # fmt: skip
 
 
 def run(samples_path: str, settings: dict, out: str) -> dict:

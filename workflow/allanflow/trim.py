@@ -165,8 +165,9 @@ def _auto_warmup(t: np.ndarray, channels: dict, block_s: float = DEFAULT_BLOCK_S
     duration = float(t[-1] - t[0]) if t.size > 1 else 0.0
     block_s = min(block_s, duration / (4 * MIN_BLOCKS)) if duration > 0 else block_s
     per_channel = {name: settle_time(t, column(), block_s) for name, column in channels.items()}
-    axes = [a for a in AXES if a in per_channel]
-    cut = max((per_channel[a]["settle_s"] for a in axes), default=0.0)
+    # the sensor axes and the temperature: a sensor whose temperature still settles has not warmed up
+    evidence = [a for a in (*AXES, "temp_c") if a in per_channel]
+    cut = max((per_channel[a]["settle_s"] for a in evidence), default=0.0)
     return {"block_s": block_s, "channels": per_channel, "settle_s": cut}
 
 
@@ -192,14 +193,21 @@ def plan_trim(samples, checks: dict, warmup, max_warmup_share: float = 0.5) -> t
     ``samples``: a DataFrame or an :class:`allanflow.io.ColumnTable` (read one column at a time);
     ``warmup``: seconds (number) or ``"auto"``. Kept times start at 0 again.
     """
+    from allanflow.static import DEFAULT_REORIENT_DEG, stretches
+
     segs = checks["segments"]
-    longest = max(segs, key=lambda s: s["n"])
+    t_all = samples["t"].to_numpy()
+    reorient = float(checks.get("reorient_deg", DEFAULT_REORIENT_DEG))
+    pieces, cuts = stretches(segs, checks.get("windows"), t_all, reorient)
+    longest = max(pieces or segs, key=lambda s: s["n"])
     start, n = longest["start"], longest["n"]
-    t = samples["t"].to_numpy()[start : start + n]
+    t = t_all[start : start + n]
+    del t_all
     index = gap_index(t, checks["nominal_dt_s"])
     t_filled = _filled(t, index) - t[0]
     duration = float(t_filled[-1]) if t_filled.size else 0.0
-    info: dict = {"segment": longest, "n_segments": len(segs), "n_filled": _n_out(index, n) - n}
+    info: dict = {"segment": longest, "n_segments": len(segs), "n_filled": _n_out(index, n) - n,
+                  "stretches": pieces, "cuts": cuts, "reorient_deg": reorient}  # fmt: skip
 
     def channel(name: str):
         return lambda: _filled(samples[name].to_numpy()[start : start + n], index)
@@ -221,7 +229,19 @@ def plan_trim(samples, checks: dict, warmup, max_warmup_share: float = 0.5) -> t
     first = int(np.searchsorted(t_filled, cut, side="left"))
     t_cut = float(t_filled[first]) if first < t_filled.size else 0.0
     info["kept_s"] = duration - t_cut if first < t_filled.size else 0.0
+    if "temp_c" in names and first < t_filled.size - 1:
+        info["temperature"] = _temperature(t_filled[first:], channel, names, first)
     return Kept(start, n, index, first, t_filled.size, (float(t[0]), t_cut)), info
+
+
+def _temperature(t_kept: np.ndarray, channel, names: list[str], first: int) -> dict:
+    """Span, ramp and bias coefficients of the kept stretch (see :mod:`allanflow.temperature`)."""
+    from allanflow import temperature
+
+    temp = channel("temp_c")()[first:]
+    axes = {a: (lambda a=a: channel(a)()[first:]) for a in names if a in AXES}
+    return {**temperature.summary(t_kept, temp), "reference_c": float(np.mean(temp)),
+            "coefficients": temperature.coefficients(t_kept, temp, axes)}  # fmt: skip
 
 
 def kept_chunks(samples, kept: Kept, rows: int = 1_000_000):
@@ -267,16 +287,17 @@ def run(samples_path: str, checks_path: str, settings: dict, trimmed_out: str, q
     qc_settings = settings.get("qc", {})
     entries = list(checks["checks"])
     info: dict = {}
-    kept = None
+    kept, removal = None, None
     if checks["status"] != "fail" and checks["segments"]:
         kept, info = plan_trim(samples, checks, settings["warmup"], qc_settings.get("max_warmup_share", 0.5))
+        removal = _removal(info, qc_settings)
         entries += _trim_checks(info, checks, qc_settings, check)
     status = worst(c["status"] for c in entries)
     rate_hz = 1.0 / checks["nominal_dt_s"] if checks.get("nominal_dt_s") else None
     writer = TableWriter(trimmed_out)
     writer.write(empty_kept(samples))
     for chunk in kept_chunks(samples, kept) if kept is not None else ():
-        writer.write(chunk)
+        writer.write(removal(chunk) if removal else chunk)
     writer.close({"status": status, "rate_hz": rate_hz, "warmup_s": info.get("warmup_s")})
     qc = {
         "session": settings["session"],
@@ -294,8 +315,55 @@ def run(samples_path: str, checks_path: str, settings: dict, trimmed_out: str, q
     return qc
 
 
-def _trim_checks(info: dict, checks: dict, qc_settings: dict, check) -> list[dict]:
+def _removal(info: dict, qc_settings: dict):
+    """The function that removes the fitted temperature term from a kept chunk, when ``qc.remove_temperature``
+    is on and there are coefficients; else None."""
+    from allanflow.temperature import remove_term
+
+    temp = info.get("temperature") or {}
+    if not qc_settings.get("remove_temperature", False) or not temp.get("coefficients"):
+        return None
+    info["temperature"]["removed"] = True
+    return lambda chunk: remove_term(chunk, temp["coefficients"], temp["reference_c"])
+
+
+def _static_checks(info: dict, checks: dict, qc_settings: dict, check) -> list[dict]:
+    """What was kept of the still parts of the record, gravity on the kept stretch, and the temperature."""
+    from allanflow.checks import Policy, gravity_checks
+    from allanflow.static import describe
+    from allanflow.temperature import temperature_check
+    from allanflow.units import STANDARD_GRAVITY
+
     out = []
+    pieces, cuts, seg = info["stretches"], info["cuts"], info["segment"]
+    min_kept = float(qc_settings.get("min_kept_s", DEFAULT_MIN_KEPT_S))
+    gravity = float(checks.get("gravity", STANDARD_GRAVITY))
+    if pieces:
+        longest_s = seg["t_stop_s"] - seg["t_start_s"]
+        detail = describe(pieces, cuts, seg, info["reorient_deg"], gravity)
+        status = "warn" if cuts else "pass"
+        if longest_s < min_kept:
+            status = "fail"
+            detail = f"no usable static stretch: the longest lasts {longest_s:.0f} s (at least {min_kept:.0f} s needed); {detail}"
+        out.append(check("static", status, len(pieces), detail))
+        if "accel_mean" in seg:
+            from allanflow import ACCEL_AXES
+
+            means = dict(zip(ACCEL_AXES, seg["accel_mean"]))
+            policy = Policy.from_config(qc_settings)
+            out += [{**c, "name": f"{c['name']}:kept"} for c in gravity_checks(means, {"gravity": gravity}, policy)]
+    elif checks.get("windows") is not None and checks["segments"]:
+        out.append(check("static", "fail", 0, "no usable static stretch: the sensor moved in every window"))
+    if info.get("temperature"):
+        out.append(temperature_check(info["temperature"], qc_settings, check))
+        if info["temperature"].get("removed"):
+            out.append(check("temperature_removed", "warn", None,
+                             "qc.remove_temperature is on: each axis' fitted temperature term was removed before the Allan stage"))  # fmt: skip
+    return out
+
+
+def _trim_checks(info: dict, checks: dict, qc_settings: dict, check) -> list[dict]:
+    out = _static_checks(info, checks, qc_settings, check)
     seg = info["segment"]
     n_seg = info["n_segments"]
     out.append(check("segment", "warn" if n_seg > 1 else "pass", seg["n"],

@@ -1,0 +1,114 @@
+"""Temperature inside the analysed stretch: its span and steepest ramp against thresholds, and each axis'
+bias temperature coefficient from block means.
+
+The coefficient is the least-squares slope of the axis' block means against the block mean
+temperature. Block means still carry the slow noise of the bias (bias instability, random walk), which
+is correlated from block to block, so the 95 % interval widens the ordinary one by the residuals' lag-1
+autocorrelation rho (effective block count n (1 - rho) / (1 + rho)).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import special
+
+DEFAULTS = {"temp_span_warn_c": 2.0, "temp_span_fail_c": 40.0, "temp_ramp_warn_c_per_h": 1.0}
+MIN_BLOCKS = 10
+TARGET_BLOCKS = 200
+MIN_BLOCK_S = 10.0
+RAMP_WINDOW_SHARE = 0.1  # the ramp is the steepest slope over a tenth of the stretch (at least 10 min)
+UNITS = {"a": "m/s^2/degC", "g": "rad/s/degC"}
+
+
+def blocks(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre times (s) and means of about TARGET_BLOCKS equal blocks (at least MIN_BLOCK_S each)."""
+    duration = float(t[-1] - t[0]) if t.size > 1 else 0.0
+    per_block = max(1, int(round(max(MIN_BLOCK_S, duration / TARGET_BLOCKS) * (t.size - 1) / max(duration, 1e-12))))
+    n = y.size // per_block
+    shape = (n, per_block)
+    return t[: n * per_block].reshape(shape).mean(axis=1), y[: n * per_block].reshape(shape).mean(axis=1)
+
+
+def steepest_ramp(centres: np.ndarray, temp_means: np.ndarray) -> float:
+    """Largest |slope| (degC/h) of a straight line through the block temperatures of any window of a
+    tenth of the stretch (at least 10 min)."""
+    if centres.size < 3:
+        return 0.0
+    span = float(centres[-1] - centres[0])
+    width = max(600.0, RAMP_WINDOW_SHARE * span)
+    step = float(np.median(np.diff(centres)))
+    k = max(3, int(round(width / step)))
+    if k >= centres.size:
+        return abs(float(np.polyfit(centres, temp_means, 1)[0])) * 3600.0
+    slopes = [np.polyfit(centres[i : i + k], temp_means[i : i + k], 1)[0] for i in range(0, centres.size - k + 1)]
+    return float(np.max(np.abs(slopes))) * 3600.0
+
+
+def summary(t: np.ndarray, temp: np.ndarray) -> dict:
+    """Span, drift and steepest ramp of the temperature over the analysed stretch."""
+    centres, means = blocks(t, temp)
+    return {
+        "min_c": float(np.min(temp)),
+        "max_c": float(np.max(temp)),
+        "span_c": float(np.max(means) - np.min(means)) if means.size else 0.0,
+        "ramp_c_per_h": steepest_ramp(centres, means),
+        "settled_c": float(np.mean(means[-max(1, means.size // 10) :])) if means.size else float(np.mean(temp)),
+    }
+
+
+def temperature_check(info: dict, qc: dict, check) -> dict:
+    """Warn or fail by the span and the steepest ramp inside the analysed stretch (thresholds in ``qc``)."""
+    limits = {k: float(qc.get(k, v)) for k, v in DEFAULTS.items()}
+    span, ramp = info["span_c"], info["ramp_c_per_h"]
+    status = "pass"
+    if span > limits["temp_span_warn_c"] or ramp > limits["temp_ramp_warn_c_per_h"]:
+        status = "warn"
+    if span > limits["temp_span_fail_c"]:
+        status = "fail"
+    detail = (
+        f"analysed stretch: {info['min_c']:.2f} to {info['max_c']:.2f} degC, block means span {span:.2f} degC "
+        f"(warn > {limits['temp_span_warn_c']:g}, fail > {limits['temp_span_fail_c']:g}), steepest ramp "
+        f"{ramp:.2f} degC/h (warn > {limits['temp_ramp_warn_c_per_h']:g})"
+    )
+    if status != "pass":
+        detail += ": the bias follows temperature (see the coefficients); the Allan curve holds that drift"
+    return check("temperature", status, span, detail)
+
+
+def bias_coefficient(temp_means: np.ndarray, axis_means: np.ndarray, confidence: float = 0.95) -> dict | None:
+    """Slope of the axis' block means against temperature with its interval (see module docstring)."""
+    n = temp_means.size
+    if n < MIN_BLOCKS or float(np.ptp(temp_means)) <= 0:
+        return None
+    x = temp_means - temp_means.mean()
+    slope = float(np.dot(x, axis_means - axis_means.mean()) / np.dot(x, x))
+    resid = axis_means - axis_means.mean() - slope * x
+    rho = float(np.dot(resid[1:], resid[:-1]) / np.dot(resid, resid)) if np.dot(resid, resid) > 0 else 0.0
+    rho = min(max(rho, 0.0), 0.99)
+    n_eff = max(3.0, n * (1 - rho) / (1 + rho))
+    se = math.sqrt(float(np.dot(resid, resid)) / (n - 2) / float(np.dot(x, x))) * math.sqrt(n / n_eff)
+    half = float(special.stdtrit(n_eff - 2, 0.5 + confidence / 2)) * se
+    return {"value": slope, "lo": slope - half, "hi": slope + half, "n_blocks": int(n), "lag1": rho}
+
+
+def coefficients(t: np.ndarray, temp: np.ndarray, columns: dict) -> dict[str, dict]:
+    """Per axis (``columns``: axis -> function returning its kept values) the bias coefficient with unit."""
+    _, temp_means = blocks(t, temp)
+    out = {}
+    for axis, column in columns.items():
+        _, means = blocks(t, column())
+        c = bias_coefficient(temp_means, means[: temp_means.size])
+        if c is not None:
+            out[axis] = {**c, "unit": UNITS[axis[0]]}
+    return out
+
+
+def remove_term(chunk, coefs: dict[str, dict], reference_c: float):
+    """The chunk with each axis' fitted temperature term, slope * (temp - reference), subtracted."""
+    import polars as pl
+
+    return chunk.with_columns(
+        (pl.col(axis) - c["value"] * (pl.col("temp_c") - reference_c)).alias(axis) for axis, c in coefs.items()
+    )
