@@ -77,6 +77,8 @@ def cmd_simulate(a) -> None:
         for path in simulate.write_demo(a.demo):
             print(path)
         return
+    if a.profile not in simulate.PROFILES:
+        raise SystemExit(f"allanflow simulate: --profile: unknown {a.profile!r} (known: {', '.join(simulate.PROFILES)})")
     profile = simulate.PROFILES[a.profile]
     session = simulate.simulate_session(profile, a.duration_s, a.rate_hz, a.seed)
     writers = {
@@ -84,8 +86,8 @@ def cmd_simulate(a) -> None:
         "beedata": simulate.write_beedata,
         "csv": simulate.write_csv,
     }
-    if a.format == "mpu6050-serial" and a.profile != "mpu6050":
-        raise SystemExit("allanflow simulate: --format mpu6050-serial needs --profile mpu6050 (gyro channels)")
+    if a.format == "mpu6050-serial" and "mpu6050" not in a.profile:
+        raise SystemExit(f"allanflow simulate: --format mpu6050-serial needs an MPU6050 profile, not {a.profile}")
     print(writers[a.format](a.out, session))
 
 
@@ -177,8 +179,9 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--csv", required=True)
     s = sub.add_parser("simulate", help="seeded static recordings with given noise terms (or the demo raw/ files)")
     s.set_defaults(func=cmd_simulate)
-    s.add_argument("--demo", metavar="DIR", help="write the four demo recordings into DIR")
-    s.add_argument("--profile", choices=["mpu6050", "a302ex"], default="mpu6050")
+    s.add_argument("--demo", metavar="DIR", help="write the demo recordings (the study's experiment) into DIR")
+    s.add_argument("--profile", default="mpu6050", help="mpu6050, a302ex (generic) or du2018-mpu6050, "
+                   "du2018-mpu6050-gyro, du2018-a302ex (the study's sensors, Table 2 in consistent SI)")  # fmt: skip
     s.add_argument("--format", choices=["mpu6050-serial", "beedata", "csv"], default="mpu6050-serial")
     s.add_argument("--duration-s", type=float, default=3 * 3600.0)
     s.add_argument("--rate-hz", type=float, default=1 / 0.257)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import polars as pl
 
-from allanflow import AXES, plots
+from allanflow import AXES, plots, replay
 from allanflow.report import data_uri, environment
 from allanflow.simulate import TERMS
 
@@ -83,7 +83,7 @@ def verdicts(pool: dict) -> list[dict]:
     return out
 
 
-def render(sessions: list[dict], table: pl.DataFrame, curves: dict) -> str:
+def render(sessions: list[dict], table: pl.DataFrame, curves: dict, study: dict | None = None) -> str:
     pool = pooled(table)
     sensors = sorted({s["sensor"] for s in sessions})
     grid = [
@@ -100,6 +100,7 @@ def render(sessions: list[dict], table: pl.DataFrame, curves: dict) -> str:
         "verdicts": verdicts(pool),
         "overlay": data_uri(plots.overlay(curves, sensors)) if curves else None,
         "problems": [s for s in sessions if s["status"] != "pass"],
+        "study": study,  # the replay of the study's Table 2 (allanflow.replay), None without study sensors
     }
     return environment().get_template("comparison.html.j2").render(**context)
 
@@ -119,7 +120,8 @@ def run(results_dir: str, session_ids: list[str], settings: dict[str, dict], htm
         reasons = qc["reasons"] or [f"{c['name']}: {c['detail']}" for c in qc["checks"] if c["status"] == "warn"]
         sessions.append({"session": sid, "sensor": qc["sensor"], "status": qc["status"], "reasons": reasons,
                          "label": settings.get(sid, {}).get("label", ""), "link": f"../{sid}/report.html",
-                         "warmup_s": qc.get("warmup_s"), "n_samples": qc.get("n_samples")})  # fmt: skip
+                         "warmup_s": qc.get("warmup_s"), "n_samples": qc.get("n_samples"),
+                         "study": replay.study_sensor(settings.get(sid, {})), "gravity_error": gravity_error(qc, settings.get(sid, {}).get("sensor", {}))})  # fmt: skip
         for axis in allan["axis"].unique(maintain_order=True).to_list():
             part = allan.filter(pl.col("axis") == axis).sort("tau_s")
             curves.setdefault(axis, []).append((qc["sensor"], sid, part["tau_s"].to_numpy(), part["adev"].to_numpy()))
@@ -127,4 +129,16 @@ def run(results_dir: str, session_ids: list[str], settings: dict[str, dict], htm
     Path(csv_out).parent.mkdir(parents=True, exist_ok=True)
     table.write_csv(csv_out, float_precision=6, float_scientific=True)
     ordered = {a: curves[a] for a in AXES if a in curves}
-    Path(html_out).write_text(render(sessions, table, ordered), encoding="utf-8")
+    study = replay.comparison_section(sessions, noises, ordered, pooled)
+    Path(html_out).write_text(render(sessions, table, ordered, study), encoding="utf-8")
+
+
+def gravity_error(qc: dict, sensor: dict) -> float | None:
+    """| |mean acceleration| - g | (m/s^2) from the session's gravity check, None without one."""
+    from allanflow.units import STANDARD_GRAVITY
+
+    g = float(sensor.get("gravity", STANDARD_GRAVITY))
+    for c in qc.get("checks", []):
+        if c["name"] == "gravity" and c.get("value") is not None:
+            return abs(float(c["value"]) - g)
+    return None

@@ -204,3 +204,29 @@ def _spread(curves: list[tuple[str, np.ndarray, np.ndarray]]) -> tuple[np.ndarra
     logs = np.array([np.interp(np.log(grid), np.log(tau), np.log(dev)) for _, tau, dev in curves])
     low, median, high = np.exp(np.percentile(logs, [10, 50, 90], axis=0))
     return grid, low, median, high
+
+
+def study_fig2(curves: list[tuple[str, str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]) -> bytes:
+    """The study's Fig. 2: every (sensor, axis) ADEV on one log-log panel, with two model curves each.
+
+    ``curves`` holds (sensor, axis, tau_s, adev, fitted model, reference model) per curve, deviations in
+    m/s^2: points for the data, a solid line for this run's fit, a dotted one for the reference (Table 2
+    by the study's Table 1 model). One family of colours per sensor, one marker per axis.
+    """
+    fig, axs = panels(1, 1, 8.0, 5.0)
+    ax = axs[0, 0]
+    sensors = list(dict.fromkeys(c[0] for c in curves))
+    markers = {"ax": "o", "ay": "s", "az": "^"}
+    shades = [(0, 5, 2), (3, 1, 4)]  # blues and green for the first sensor, reds and purple for the second
+    for sensor, axis, tau, dev, fitted, reference in curves:
+        shade = shades[sensors.index(sensor) % 2][list(markers).index(axis) if axis in markers else 0]
+        color = OKABE_ITO[shade]
+        ax.loglog(tau, dev, markers.get(axis, "o"), ms=3.5, mfc="none", color=color, label=f"{sensor} {axis}")
+        ax.loglog(tau, fitted, "-", lw=1.1, color=color)
+        ax.loglog(tau, reference, ":", lw=1.1, color=color)
+    ax.plot([], [], "-", color="black", lw=1.1, label="IEEE fit, this run")
+    ax.plot([], [], ":", color="black", lw=1.1, label="Table 2 by Table 1")
+    ax.set_xlabel("τ [s]")
+    ax.set_ylabel("σ(τ) [m/s²]")
+    ax.legend(fontsize=7, ncol=3, loc="lower left")
+    return png(fig, left=0.8)

@@ -16,6 +16,7 @@ import polars as pl
 
 from allanflow import plots
 from allanflow.fit import kalibr_parameters, model_adev, term_adev
+from allanflow.replay import session_replay
 from allanflow.simulate import TERMS
 from allanflow.units import GYRO_DISPLAY_UNITS, STUDY_UNITS, datasheet_units
 
@@ -152,6 +153,7 @@ def render_session(
         "rejects": reject_summary(rejects),
         "n_rejects": rejects.height,
         "kept_s": (qc["n_samples"] / qc["rate_hz"]) if qc.get("rate_hz") else None,
+        "study": session_replay(settings, noise),
     }
     return environment().get_template("session.html.j2").render(**context)
 

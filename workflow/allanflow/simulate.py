@@ -89,13 +89,16 @@ class SensorProfile:
     warmup_tau_s: float = 900.0
     temp_start_c: float = 25.0
     temp_end_c: float = 31.0
+    bias: dict[str, float] = field(default_factory=dict)  # static offset per accelerometer axis, m/s^2
+    gravity_sign: float = 1.0  # -1: the gravity axis reads -g (the study's Z)
 
 
 _MPU_ACCEL = NoiseTerms(Q=2.0e-4, N=3.9e-3, B=3.9e-4, K=2.0e-5, R=1.0e-8)
 _MPU_GYRO = NoiseTerms(Q=1.0e-5, N=8.7e-5, B=2.4e-5, K=1.0e-6, R=0.0)
 _A302_ACCEL = NoiseTerms(Q=1.0e-5, N=2.9e-4, B=2.9e-5, K=1.0e-6, R=1.0e-9)
 
-# Magnitudes of the order of the study's Table 2 (MPU6050 roughly 10x noisier than the A302EX).
+# Generic profiles of the two sensor types (datasheet-like magnitudes, not the study's Table 2: see
+# study_profile for those).
 PROFILES = {
     "mpu6050": SensorProfile(
         model="InvenSense MPU6050",
@@ -115,6 +118,32 @@ PROFILES = {
 }
 
 
+def study_profile(sensor: str, gyro: bool = False) -> SensorProfile:
+    """One of the study's sensors: its Table 2 accelerometer coefficients in consistent SI (every value as
+    printed, converted by the study's Table 1 model), X and Y near 0 and Z near -g, a settling drift
+    that has died out within the study's 1 h of standing still. The MPU6050 carries the zero-g offsets
+    of an uncalibrated part (within the datasheet's +-50 mg X/Y, +-80 mg Z), the A302EX, calibrated
+    before output, a few mg at most. ``gyro`` adds the generic MPU6050 gyro (the study masked it)."""
+    from allanflow import study
+
+    accel = {axis: NoiseTerms(**terms) for axis, terms in study.table2_si(sensor).items()}
+    if sensor == "MPU6050":
+        return SensorProfile(model="InvenSense MPU6050 (Du et al. 2018, Table 2)", accel=accel,
+                             gyro={"gx": _MPU_GYRO, "gy": _MPU_GYRO, "gz": _MPU_GYRO} if gyro else {},
+                             warmup_drift=0.04, warmup_tau_s=540.0, bias={"ax": 0.28, "ay": -0.17, "az": 0.45},
+                             gravity_sign=-1.0)  # fmt: skip
+    return SensorProfile(model="Beetech A302EX (Du et al. 2018, Table 2)", accel=accel, warmup_drift=0.03,
+                         warmup_tau_s=480.0, temp_start_c=22.0, temp_end_c=24.0,
+                         bias={"ax": 0.004, "ay": -0.003, "az": 0.006}, gravity_sign=-1.0)  # fmt: skip
+
+
+PROFILES |= {
+    "du2018-mpu6050": study_profile("MPU6050"),
+    "du2018-mpu6050-gyro": study_profile("MPU6050", gyro=True),
+    "du2018-a302ex": study_profile("A302EX"),
+}
+
+
 def simulate_session(profile: SensorProfile, duration_s: float, rate_hz: float, seed: int) -> pl.DataFrame:
     """A static recording in SI units: t (s), accel (m/s^2), gyro (rad/s), temp_c; seeded."""
     rng = np.random.default_rng(seed)
@@ -123,9 +152,9 @@ def simulate_session(profile: SensorProfile, duration_s: float, rate_hz: float, 
     settle = np.exp(-t / profile.warmup_tau_s)
     columns: dict[str, np.ndarray] = {"t": t}
     for axis, terms in profile.accel.items():
-        y = noise_series(n, rate_hz, terms, rng) + profile.warmup_drift * settle
+        y = noise_series(n, rate_hz, terms, rng) + profile.warmup_drift * settle + profile.bias.get(axis, 0.0)
         if axis == profile.gravity_axis:
-            y += STANDARD_GRAVITY
+            y += profile.gravity_sign * STANDARD_GRAVITY
         columns[axis] = y
     for axis, terms in profile.gyro.items():
         columns[axis] = noise_series(n, rate_hz, terms, rng) + 1e-3 * settle
@@ -146,7 +175,8 @@ def _gzip_deterministic(path: Path, text: str, encoding: str) -> None:
 def mpu6050_log_text(
     session: pl.DataFrame, accel_range_g: int = 2, gyro_range_dps: int = 250, faults: bool = True, seed: int = 0
 ) -> str:
-    """An STM32 logger's CSV of MPU6050 raw counts: `# key=value` lines, a header, CRLF line ends.
+    """An STM32 logger's CSV of MPU6050 raw counts: `# key=value` lines, a header, CRLF line ends. A session
+    without gyro columns is logged accelerometer-only (and temperature), as the study read its MPU6050.
 
     With ``faults`` a few real-world defects are planted: a debug print, a line of garbage bytes, a
     truncated line, a duplicated line and an I2C error comment.
@@ -159,23 +189,23 @@ def mpu6050_log_text(
     def counts(col: str, lsb: float) -> np.ndarray:
         return np.clip(np.round(session[col].to_numpy() * lsb), -32768, 32767).astype(np.int64)
 
-    ax, ay, az = (counts(c, a_lsb) for c in ("ax", "ay", "az"))
-    gx, gy, gz = (counts(c, g_lsb) for c in ("gx", "gy", "gz"))
-    temp_raw = np.round((session["temp_c"].to_numpy() - 36.53) * 340.0).astype(np.int64)
+    with_gyro = "gx" in session.columns
+    channels = [counts(c, a_lsb) for c in ("ax", "ay", "az")]
+    channels.append(np.round((session["temp_c"].to_numpy() - 36.53) * 340.0).astype(np.int64))
+    if with_gyro:
+        channels += [counts(c, g_lsb) for c in ("gx", "gy", "gz")]
     time_ms = np.round(session["t"].to_numpy() * 1000.0).astype(np.int64)
     dt_ms = np.diff(time_ms, prepend=time_ms[0])
-    header = "sample,time_ms,dt_ms,ax_raw,ay_raw,az_raw,temp_raw,gx_raw,gy_raw,gz_raw"
+    header = "sample,time_ms,dt_ms,ax_raw,ay_raw,az_raw,temp_raw" + (",gx_raw,gy_raw,gz_raw" if with_gyro else "")
     lines = [
         "# logger=stm32f103-mpu6050 fw=1.4.2",
         f"# accel_range_g={accel_range_g}",
-        f"# gyro_range_dps={gyro_range_dps}",
+        f"# gyro_range_dps={gyro_range_dps}" if with_gyro else "# gyro=masked",
         f"# rate_hz={rate_hz:.4f}",
         header,
     ]
-    rows = [
-        f"{i},{time_ms[i]},{dt_ms[i]},{ax[i]},{ay[i]},{az[i]},{temp_raw[i]},{gx[i]},{gy[i]},{gz[i]}"
-        for i in range(time_ms.size)
-    ]
+    columns = np.column_stack([np.arange(time_ms.size), time_ms, dt_ms, *channels])
+    rows = [",".join(map(str, row)) for row in columns.tolist()]
     if faults and len(rows) > 1000:
         picks = np.sort(rng.choice(np.arange(100, len(rows) - 100), size=5, replace=False))
         rows[picks[0]] = rows[picks[0]] + "\r\nFIFO overflow!"
@@ -232,25 +262,29 @@ def beedata_text(
 
 
 DEMO_RATE_HZ = 1.0 / 0.257  # the study's sampling interval
-DEMO_DURATION_S = 3 * 3600.0  # 1 h warm-up + 2 h kept
+DEMO_DURATION_S = 3 * 3600.0  # the study's 1 h standing still + 2 h recorded
 
+# The study's experiment, repeated on two units of each sensor (profile, seed, file, writer options),
+# plus a third MPU6050 logged with its gyro unmasked.
 DEMO_SESSIONS = {
-    "mpu6050_a": ("mpu6050", 11, "mpu6050_a.log.gz", {}),
-    "mpu6050_b": ("mpu6050", 12, "mpu6050_b.log.gz", {}),
-    "a302ex_a": ("a302ex", 21, "a302ex_a.txt.gz", {"language": "zh", "unit": "g", "encoding": "gb18030"}),
-    "a302ex_b": ("a302ex", 22, "a302ex_b.txt.gz", {"language": "en", "unit": "mg", "encoding": "utf-8-sig"}),
+    "mpu6050_a": ("du2018-mpu6050", 11, "mpu6050_a.log.gz", {}),
+    "mpu6050_b": ("du2018-mpu6050", 12, "mpu6050_b.log.gz", {}),
+    "mpu6050_c": ("du2018-mpu6050-gyro", 13, "mpu6050_c.log.gz", {}),
+    "a302ex_a": ("du2018-a302ex", 21, "a302ex_a.txt.gz", {"language": "zh", "unit": "g", "encoding": "gb18030"}),
+    "a302ex_b": ("du2018-a302ex", 22, "a302ex_b.txt.gz", {"language": "en", "unit": "mg", "encoding": "utf-8-sig"}),
 }
 
 
 def write_demo(raw_dir: str | Path, duration_s: float = DEMO_DURATION_S, rate_hz: float = DEMO_RATE_HZ) -> list[Path]:
-    """Write the four demo recordings of raw/ (deterministic: fixed seeds, gzip without timestamps)."""
+    """Write the demo recordings of raw/ (deterministic: fixed seeds, gzip without timestamps): the
+    MPU6050s as STM32 serial logs in raw counts, the A302EXs as BeeData exports."""
     raw_dir = Path(raw_dir)
     raw_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for sensor, seed, name, opts in DEMO_SESSIONS.values():
-        session = simulate_session(PROFILES[sensor], duration_s, rate_hz, seed)
+    for profile, seed, name, opts in DEMO_SESSIONS.values():
+        session = simulate_session(PROFILES[profile], duration_s, rate_hz, seed)
         path = raw_dir / name
-        if sensor == "mpu6050":
+        if "mpu6050" in profile:
             _gzip_deterministic(path, mpu6050_log_text(session, seed=seed), "utf-8")
         else:
             text = beedata_text(session, language=opts["language"], unit=opts["unit"], node=str(1200 + seed))

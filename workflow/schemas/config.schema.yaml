@@ -27,6 +27,9 @@ properties:
         time_unit_s: {type: number, exclusiveMinimum: 0, description: "csv: seconds per unit of the t column"}
         rate_hz: {type: number, exclusiveMinimum: 0, description: "nominal rate; required without timestamps"}
         gravity: {type: number, minimum: 9.7, maximum: 9.9, description: "local gravity in m/s^2"}
+        study:
+          enum: [MPU6050, A302EX]
+          description: "the sensor is one of the study's (Du et al. 2018): its reports set its axes beside Table 2"
         columns:
           type: object
           additionalProperties: false

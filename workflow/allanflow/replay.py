@@ -1,0 +1,232 @@
+"""The study's Table 2, replayed: this run's numbers set beside the study's printed ones, and its claims checked.
+
+A sensor is one of the study's when its config says ``study: MPU6050`` or ``study: A302EX``. Per axis
+and term the replay shows the printed value, this run's ``paper`` method (the study's procedure and
+factors, study units), and the IEEE fit with its 95 % interval converted by the study's factors
+(:func:`allanflow.study.from_si`, so it is what the study would print for the fitted model), and marks
+where the printed value lies outside that interval, with the reason where the errata explain it.
+"""
+
+from __future__ import annotations
+
+import statistics
+
+from allanflow import study
+from allanflow.fit import ACCEL_UNITS
+from allanflow.simulate import TERMS
+
+OUTCOMES = ("reproduced", "contradicted", "not resolved")
+
+
+def study_sensor(settings: dict) -> str | None:
+    """The study sensor (MPU6050, A302EX) a session's sensor is, or None."""
+    return (settings.get("sensor") or {}).get("study")
+
+
+def in_study_units(term: str, fitted: dict) -> dict:
+    """An IEEE fit's {value, lo, hi, identifiable} (SI) as the study would print them."""
+    return {
+        "value": study.from_si(term, fitted["value"]),
+        "lo": study.from_si(term, fitted["lo"]) if fitted["identifiable"] else 0.0,
+        "hi": study.from_si(term, fitted["hi"]),
+        "identifiable": bool(fitted["identifiable"]),
+    }
+
+
+def explain(term: str, printed: float, fit: dict, paper: float | None) -> str | None:
+    """Why a printed value lies outside this run's interval (study units), where the errata tell."""
+    face_value = printed * study.FACE_VALUE_SI[term] / study.TO_SI[term]
+    if face_value != printed and fit["lo"] <= face_value <= fit["hi"]:
+        erratum = next(e for e in study.ERRATA if e.term == term)
+        return (f"the data match the printed {term} read at face value ({face_value:.3g} as the study prints): "
+                f"{erratum.effect}")  # fmt: skip
+    side = "above" if printed > fit["hi"] else "below"
+    if paper is not None and ((paper > fit["hi"]) if side == "above" else (paper < fit["lo"])):
+        return (f"the study's procedure on this data gives {paper:.3g}, also {side} the interval: its unweighted "
+                "least squares on the deviation, not the sensor, makes the difference")  # fmt: skip
+    if not fit["identifiable"] and side == "above":
+        return "a term this large would dominate part of this record's curve, and it does not"
+    return None
+
+
+def row(sensor: str, axis: str, term: str, fitted: dict, paper: float | None) -> dict:
+    """One replay row: the printed value beside this run's, and whether they disagree."""
+    name = next(k for k, v in study.AXES.items() if v == axis)
+    printed = study.table2()[(sensor, name)][term]
+    fit = in_study_units(term, fitted)
+    outside = not (fit["lo"] <= printed <= fit["hi"])
+    return {"sensor": sensor, "axis": axis, "study_axis": name, "term": term, "unit": study.UNITS[term],
+            "printed": printed, "paper": paper, "ieee": fit, "outside": outside,
+            "why": explain(term, printed, fit, paper) if outside else None}  # fmt: skip
+
+
+def session_replay(settings: dict, noise: dict) -> dict | None:
+    """The replay rows of one session's accelerometer axes, or None for a sensor not in the study."""
+    sensor = study_sensor(settings)
+    if sensor is None or not noise.get("axes"):
+        return None
+    paper = noise.get("methods", {}).get("paper", {})
+    rows = [
+        row(sensor, axis, term, noise["axes"][axis][term], paper.get(axis, {}).get("study_units", {}).get(term))
+        for axis in study.AXES.values()
+        if axis in noise["axes"]
+        for term in TERMS
+    ]
+    return {"sensor": sensor, "citation": study.citation(), "rows": rows}
+
+
+def pooled_paper(noises: list[dict]) -> dict[tuple[str, str], float]:
+    """(axis, term) -> median over sessions of the paper method in study units."""
+    values: dict[tuple[str, str], list[float]] = {}
+    for noise in noises:
+        for axis, result in noise.get("methods", {}).get("paper", {}).items():
+            for term, v in result.get("study_units", {}).items():
+                values.setdefault((axis, term), []).append(v)
+    return {k: statistics.median(v) for k, v in values.items()}
+
+
+def comparison_replay(sessions: list[dict], noises: list[dict], pooled_fn) -> dict | None:
+    """The comparison's replay: per study sensor its sessions pooled (``pooled_fn`` over a noise table of
+    the study sensor names), the rows, the conclusions checked and the errata with this data's values.
+
+    ``sessions`` carry ``study`` (or None) and ``gravity_error`` (m/s^2 or None) per session.
+    """
+    from allanflow.compare import noise_table
+
+    by_sensor: dict[str, list[dict]] = {}
+    for s, n in zip(sessions, noises):
+        if s.get("study") and n.get("axes"):
+            accel = {a: v for a, v in n["axes"].items() if a in study.AXES.values()}
+            by_sensor.setdefault(s["study"], []).append({**n, "sensor": s["study"], "axes": accel})
+    if not by_sensor:
+        return None
+    pool = pooled_fn(noise_table([n for group in by_sensor.values() for n in group]))
+    rows = []
+    for sensor in study.SENSORS:
+        paper = pooled_paper(by_sensor.get(sensor, []))
+        rows += [row(sensor, axis, term, pool[(sensor, axis, term)], paper.get((axis, term)))
+                 for axis in study.AXES.values() for term in TERMS if (sensor, axis, term) in pool]  # fmt: skip
+    return {
+        "citation": study.citation(),
+        "sessions": {sensor: [n["session"] for n in group] for sensor, group in by_sensor.items()},
+        "rows": rows,
+        "conclusions": [check(c, pool, sessions) for c in study.CONCLUSIONS],
+        "errata": errata(pool),
+    }
+
+
+def compare_pair(high: dict | None, low: dict | None) -> str:
+    """Whether ``high`` exceeds ``low`` beyond both 95 % intervals (the claim), the reverse, or neither."""
+    if not high or not low:
+        return "not resolved"
+    if high["identifiable"] and low["hi"] < high["lo"]:
+        return "reproduced"
+    if low["identifiable"] and high["hi"] < low["lo"]:
+        return "contradicted"
+    return "not resolved"
+
+
+def check(conclusion: study.Conclusion, pool: dict, sessions: list[dict]) -> dict:
+    """One conclusion against the data: an outcome per (axis, term) part and one overall."""
+    parts = []
+    if conclusion.kind == "larger":
+        for name in conclusion.axes:
+            axis = study.AXES[name]
+            for term in conclusion.terms:
+                high, low = pool.get((conclusion.higher, axis, term)), pool.get((conclusion.lower, axis, term))
+                parts.append({"what": f"{term} on {name}", "outcome": compare_pair(high, low),
+                              "detail": f"{conclusion.higher} {_interval(term, high)} vs "
+                                        f"{conclusion.lower} {_interval(term, low)}"})  # fmt: skip
+    elif conclusion.kind == "present":
+        for sensor in study.SENSORS:
+            for name in conclusion.axes:
+                for term in conclusion.terms:
+                    c = pool.get((sensor, study.AXES[name], term))
+                    outcome = "reproduced" if c and c["identifiable"] and c["lo"] > 0 else "not resolved"
+                    parts.append({"what": f"{sensor} {term} on {name}", "outcome": outcome,
+                                  "detail": _interval(term, c)})  # fmt: skip
+    elif conclusion.kind == "bias":
+        parts.append(bias_part(conclusion, sessions))
+    else:
+        return {"text": conclusion.text, "outcome": "not a claim about the data", "parts": [], "counts": {}}
+    counts = {o: sum(p["outcome"] == o for p in parts) for o in OUTCOMES}
+    if counts["contradicted"]:
+        outcome = "contradicted"
+    elif counts["reproduced"] == len(parts):
+        outcome = "reproduced"
+    else:
+        outcome = "not resolved"
+    return {"text": conclusion.text, "outcome": outcome, "parts": parts, "counts": counts}
+
+
+def bias_part(conclusion: study.Conclusion, sessions: list[dict]) -> dict:
+    """The sensor said to read farther from the truth has the larger gravity-magnitude error in every
+    session (|mean acceleration| - g, orientation-free)."""
+    errors = {s: [x["gravity_error"] for x in sessions if x.get("study") == s and x.get("gravity_error") is not None]
+              for s in (conclusion.higher, conclusion.lower)}  # fmt: skip
+    worse, better = errors[conclusion.higher], errors[conclusion.lower]
+    detail = "; ".join(f"{s}: " + ", ".join(f"{e:.3g}" for e in v) + " m/s²" for s, v in errors.items() if v)
+    if not worse or not better:
+        return {"what": "gravity magnitude error", "outcome": "not resolved", "detail": detail or "no gravity check"}
+    outcome = "reproduced" if min(worse) > max(better) else "contradicted" if max(worse) < min(better) else "not resolved"
+    return {"what": "|mean acceleration| − g per session", "outcome": outcome, "detail": detail}
+
+
+def _interval(term: str, c: dict | None) -> str:
+    if not c:
+        return "—"
+    s = in_study_units(term, c)
+    if not s["identifiable"]:
+        return f"< {s['hi']:.3g}"
+    return f"{s['value']:.3g} [{s['lo']:.3g}, {s['hi']:.3g}]"
+
+
+def errata(pool: dict) -> dict:
+    """The study's factors that depart from its Table 1, and per K and R row what they change here."""
+    rows = []
+    for e in (e for e in study.ERRATA if e.factor != 1.0):
+        for sensor in study.SENSORS:
+            for name, axis in study.AXES.items():
+                c = pool.get((sensor, axis, e.term))
+                printed = study.table2()[(sensor, name)][e.term]
+                bound = bool(c) and not c["identifiable"]
+                fitted = (c["hi"] if bound else c["value"]) if c else None  # a bound where the data show none
+                rows.append({"sensor": sensor, "axis": name, "term": e.term, "unit": study.UNITS[e.term],
+                             "printed": printed, "printed_si": study.to_si(e.term, printed),
+                             "face_value_si": printed * study.FACE_VALUE_SI[e.term], "bound": bound,
+                             "si_unit": ACCEL_UNITS[e.term],
+                             "fit_as_study": study.from_si(e.term, fitted) if c else None,
+                             "fit_consistent": fitted / study.FACE_VALUE_SI[e.term] if c else None})  # fmt: skip
+    return {"entries": study.ERRATA, "rows": rows}
+
+
+def comparison_section(sessions: list[dict], noises: list[dict], curves: dict, pooled_fn) -> dict | None:
+    """The comparison page's replay context with its Fig. 2 (first session of each study sensor), or None.
+
+    ``curves`` is the comparison's axis -> [(sensor, session, tau_s, adev)].
+    """
+    section = comparison_replay(sessions, noises, pooled_fn)
+    if section is None:
+        return None
+    from allanflow import plots
+    from allanflow.fit import model_adev
+    from allanflow.report import data_uri
+
+    noise_of = {n["session"]: n for n in noises}
+    shown = [ids[0] for sensor in study.SENSORS if (ids := section["sessions"].get(sensor))]
+    lines = []
+    for sid in shown:
+        sensor = section_sensor(section, sid)
+        reference = study.table2_si(sensor)
+        for axis in study.AXES.values():
+            for _, session, tau, dev in curves.get(axis, []):
+                if session == sid and axis in noise_of[sid]["axes"]:
+                    fitted = {t: c["value"] for t, c in noise_of[sid]["axes"][axis].items()}
+                    lines.append((sensor, axis, tau, dev, model_adev(tau, fitted), model_adev(tau, reference[axis])))
+    section["figure"] = data_uri(plots.study_fig2(lines)) if lines else None
+    section["figure_sessions"] = shown
+    return section
+
+
+def section_sensor(section: dict, session: str) -> str:
+    return next(sensor for sensor, ids in section["sessions"].items() if session in ids)
