@@ -22,6 +22,8 @@ import yaml
 
 from allanflow.errors import ConfigError
 
+# Sensor keys only the reports read: a change to them reruns no computing stage.
+DISPLAY_KEYS = ("model", "study")
 STAGES = ("ingest", "checks", "trim", "allan", "fit", "report")
 # An id names a folder under results/ and appears in command lines: no leading '-' or '.', no trailing
 # newline (re.fullmatch, not a schema pattern, which Python matches with re.search and '$').
@@ -270,7 +272,7 @@ def stage_settings(config: dict, session_id: str, stage: str) -> dict:
     """
     session = config["sessions"][session_id]
     sensor = config["sensors"][session["sensor"]]
-    reading = {k: v for k, v in sensor.items() if k != "model"}  # the model is display text only
+    reading = {k: v for k, v in sensor.items() if k not in DISPLAY_KEYS}
     ids = {"session": session_id, "sensor_id": session["sensor"]}
     if stage == "ingest":
         return ids | {"sensor": reading, "limits": config["limits"]}

@@ -55,6 +55,7 @@ def comparison_inputs():
         {
             "session": s,
             "label": CONFIG["sessions"][s]["label"],
+            "sensor": CONFIG["sensors"][CONFIG["sessions"][s]["sensor"]],
             "qc": f"results/{s}/qc.json",
             "noise": f"results/{s}/noise.json",
             "allan": f"results/{s}/allan.parquet",
