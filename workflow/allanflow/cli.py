@@ -96,6 +96,37 @@ def cmd_validate(a) -> None:
     print(f"{a.config}: {len(cfg['sensors'])} sensors, {len(cfg['sessions'])} sessions: ok")
 
 
+def cmd_record(a) -> None:
+    from allanflow import configedit, record
+
+    def add(path) -> None:
+        configedit.add_session(a.config, path, a.sensor, a.session, a.warmup, a.label, configedit.new_sensor(a))
+
+    if a.session and not a.sensor:
+        raise SystemExit("allanflow record: --session needs --sensor")
+    record.record(a.port, a.baud, a.out, a.duration, on_start=add if a.sensor else None)
+
+
+def cmd_add(a) -> None:
+    from allanflow import configedit
+
+    session = configedit.add_session(a.config, a.raw, a.sensor, a.session, a.warmup, a.label, configedit.new_sensor(a))
+    print(f"{a.config}: added session {session} ({a.raw}, sensor {a.sensor})")
+
+
+def session_arguments(s: argparse.ArgumentParser, required: bool) -> None:
+    """The options of a new session (and of its sensor when the config has none of that name)."""
+    s.add_argument("--sensor", required=required, help="sensor id in config.yaml")
+    s.add_argument("--session", help="session id (add: default the file's stem)")
+    s.add_argument("--warmup", help="seconds, or auto")
+    s.add_argument("--label")
+    s.add_argument("--config", default="config.yaml")
+    s.add_argument("--format", help="a new sensor's format: mpu6050-serial, beedata, csv or rosbag")
+    s.add_argument("--model", help="a new sensor's description")
+    s.add_argument("--topic", help="a new rosbag sensor's IMU topic")
+    s.add_argument("--rate-hz", type=float, help="a new sensor's nominal rate")
+
+
 def write_failed_outputs(args, reason: str) -> bool:
     """After an unexpected error in a per-session stage, write that stage's outputs as a failed session
     (the traceback is in the log), so the other sessions and the comparison still complete. Returns
@@ -184,6 +215,17 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--rate-hz", type=float, default=1 / 0.257)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", default="simulated.log.gz")
+    s = sub.add_parser("record", help="serial port -> a raw log with host timestamps (and a config session)")
+    s.set_defaults(func=cmd_record)
+    s.add_argument("--port", required=True, help="device (/dev/ttyUSB0, COM3) or pyserial URL")
+    s.add_argument("--baud", required=True, type=int)
+    s.add_argument("--out", required=True, help="raw/NAME.log.gz (never overwritten)")
+    s.add_argument("--duration", type=float, help="seconds (default: until Ctrl-C)")
+    session_arguments(s, required=False)
+    s = sub.add_parser("add", help="add a session for an existing raw log to config.yaml (comments kept)")
+    s.set_defaults(func=cmd_add)
+    s.add_argument("raw")
+    session_arguments(s, required=True)
     s = sub.add_parser("validate", help="check a config file")
     s.set_defaults(func=cmd_validate)
     s.add_argument("config")

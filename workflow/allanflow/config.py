@@ -44,7 +44,8 @@ def validate(config: dict, base_dir: str | Path = ".") -> None:
             known = ", ".join(sorted(config["sensors"]))
             raise ConfigError(f"config: sessions.{sid}.sensor: unknown sensor {session['sensor']!r} (known: {known})")
         raw = Path(base_dir) / session["raw"]
-        if not raw.is_file():
+        bag_folder = config["sensors"][session["sensor"]]["format"] == "rosbag" and raw.is_dir()  # ROS 2
+        if not (raw.is_file() or bag_folder):
             raise ConfigError(f"config: sessions.{sid}.raw: file not found: {session['raw']}")
     for sid, sensor in config["sensors"].items():
         if sensor["format"] == "csv" and "columns" not in sensor:

@@ -43,7 +43,7 @@ from allanflow.units import (
     mpu6050_temperature_c,
 )
 
-FORMATS = ("mpu6050-serial", "beedata", "csv")
+FORMATS = ("mpu6050-serial", "beedata", "csv", "rosbag")
 RATE_STEPS = 1 << 16  # steps per chunk behind the timestamp rate
 __all__ = ["IngestError", "Ingested", "ingest", "run"]
 
@@ -302,6 +302,10 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
     fmt = sensor.get("format")
     if fmt not in FORMATS:
         raise IngestError(f"{path}: unknown format {fmt!r}, expected one of {', '.join(FORMATS)}")
+    if fmt == "rosbag":  # messages, not lines: its own reader, the same samples, rejects and metadata
+        from allanflow import rosbag
+
+        return rosbag.ingest_stream(path, sensor, on_samples, on_rejects)
     chunks = iter_chunks(path)
     data = next(chunks, b"")
     if not data or (len(data) < 1 << 20 and not data.strip()):

@@ -15,7 +15,11 @@ properties:
       required: [format]
       properties:
         model: {type: string, description: "free text, shown in reports"}
-        format: {enum: [mpu6050-serial, beedata, csv]}
+        format: {enum: [mpu6050-serial, beedata, csv, rosbag]}
+        topic: {type: string, description: "rosbag: the sensor_msgs/msg/Imu topic; default the bag's only one"}
+        time_source:
+          enum: [header, receive]
+          description: "rosbag: sample time from header.stamp (default) or the bag's receive time"
         dialect:
           enum: [auto, csv-header, i2cdevlib, numbers]
           description: "mpu6050-serial only; auto-detected by default"

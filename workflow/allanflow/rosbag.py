@@ -1,0 +1,381 @@
+"""Ingest of ``format: rosbag``: sensor_msgs/msg/Imu messages of a ROS 1 ``.bag``, a ROS 2 bag folder
+(sqlite3 or MCAP storage) or a single ``.mcap``/``.db3`` file, read with ``rosbags`` (no ROS install).
+
+Every message on the IMU topic is either a sample or a reject with a reason, so
+``n_samples + n_rejects == n_lines``, where a "line" is a message: ``samples.line`` and ``rejects.line``
+hold its 1-based index among the topic's messages, in the bag's order.
+
+Messages are decoded in batches with numpy: an Imu message has a fixed layout once the length of its
+``header.frame_id`` is known, so a batch of one layout is one structured array. The first message of
+each layout in a batch is checked against ``rosbags``' own deserializer; a layout that does not agree
+(a custom type under the same name) is decoded message by message with that deserializer instead.
+Memory is bounded by the batch size, whatever the bag's length.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from allanflow.errors import IngestError
+
+IMU_TYPE = "sensor_msgs/msg/Imu"
+BATCH_MESSAGES = 1 << 16  # messages decoded together
+FRAME_ROWS = 1 << 20  # samples handed on together (one Parquet row group)
+TIME_SOURCES = ("header", "receive")
+_FLOATS = 37  # orientation (4), its covariance (9), angular velocity (3), covariance, acceleration, covariance
+_GYRO, _GYRO_COV, _ACCEL, _ACCEL_COV = 13, 16, 25, 28
+NO_DATA = -1.0  # covariance[0] == -1: "no estimate of this quantity" (sensor_msgs/Imu)
+_NEVER = np.iinfo(np.int64).min
+
+
+@dataclass
+class Decoded:
+    """A batch of messages as arrays: header stamp (ns), the 37 doubles (n x 37), malformed flags."""
+
+    stamp_ns: np.ndarray
+    floats: np.ndarray
+    malformed: np.ndarray
+
+
+# --- decoding ---------------------------------------------------------------------------------------
+
+
+def message_layout(ros2: bool, frame_id_bytes: int, little: bool, length: int) -> np.dtype | None:
+    """Structured dtype (sec, nsec, f: 37 doubles at their offsets, itemsize ``length``) of an Imu
+    message whose frame_id takes ``frame_id_bytes``; None when ``length`` is too short for it.
+
+    ROS 2 (CDR): 4-byte encapsulation header, int32 sec, uint32 nanosec, uint32 string length (with its
+    NUL), the string, padding to 8 bytes counted from after the encapsulation header, the doubles.
+    ROS 1: uint32 seq, uint32 sec, uint32 nsec, uint32 length, the string (no NUL), the doubles packed.
+    """
+    end = "<" if little else ">"
+    floats_at = 4 + -(-(12 + frame_id_bytes) // 8) * 8 if ros2 else 16 + frame_id_bytes
+    if floats_at + 8 * _FLOATS > length:
+        return None
+    return np.dtype(
+        {
+            "names": ["sec", "nsec", "f"],
+            "formats": [f"{end}i4" if ros2 else f"{end}u4", f"{end}u4", (f"{end}f8", _FLOATS)],
+            "offsets": [4, 8, floats_at],
+            "itemsize": length,
+        }
+    )
+
+
+def _frame_id_keys(rows: np.ndarray, ros2: bool) -> np.ndarray:
+    """Per message (rows: n x L bytes): 2 x frame_id length + 1 if little-endian."""
+    little = rows[:, 1] == 1 if ros2 else np.ones(rows.shape[0], dtype=bool)
+    b = rows[:, 12:16].astype(np.int64)
+    le = b[:, 0] | b[:, 1] << 8 | b[:, 2] << 16 | b[:, 3] << 24
+    be = b[:, 3] | b[:, 2] << 8 | b[:, 1] << 16 | b[:, 0] << 24
+    return np.where(little, le, be) * 2 + little
+
+
+def decode_batch(messages: list[bytes], ros2: bool, reference: Callable | None = None) -> Decoded:
+    """Decode a batch of serialized Imu messages. ``reference(raw) -> (stamp_ns, 37 doubles)`` is the
+    library's deserializer (raising on a malformed message), used to confirm each layout."""
+    n = len(messages)
+    out = Decoded(np.zeros(n, dtype=np.int64), np.full((n, _FLOATS), np.nan), np.zeros(n, dtype=bool))
+    lengths = np.fromiter(map(len, messages), dtype=np.int64, count=n)
+    for length in np.unique(lengths).tolist():
+        where = np.flatnonzero(lengths == length)
+        if length < 16:
+            out.malformed[where] = True
+            continue
+        buffer = b"".join([messages[i] for i in where])
+        keys = _frame_id_keys(np.frombuffer(buffer, dtype=np.uint8).reshape(where.size, length), ros2)
+        for key in np.unique(keys).tolist():
+            dtype = message_layout(ros2, key // 2, bool(key % 2), length)
+            group = where[keys == key]
+            if dtype is None:
+                out.malformed[group] = True
+                continue
+            view = np.frombuffer(buffer, dtype=dtype)[keys == key]
+            stamp = view["sec"].astype(np.int64) * 1_000_000_000 + view["nsec"].astype(np.int64)
+            if reference is not None and not _agrees(reference, messages[group[0]], stamp[0], view["f"][0]):
+                _decode_each(group, messages, reference, out)
+                continue
+            out.stamp_ns[group] = stamp
+            out.floats[group] = view["f"]
+    return out
+
+
+def _agrees(reference: Callable, raw: bytes, stamp_ns: int, floats: np.ndarray) -> bool:
+    try:
+        ref_stamp, ref_floats = reference(raw)
+    except Exception:  # noqa: BLE001 - any failure of the reference means "do not trust this layout"
+        return False
+    return ref_stamp == stamp_ns and np.array_equal(ref_floats, floats, equal_nan=True)
+
+
+def _decode_each(group: np.ndarray, messages: list[bytes], reference: Callable, out: Decoded) -> None:
+    for i in group.tolist():
+        try:
+            out.stamp_ns[i], out.floats[i] = reference(messages[i])
+        except Exception:  # noqa: BLE001 - the library raises several types for a message it cannot read
+            out.malformed[i] = True
+
+
+def reference_decoder(reader) -> Callable:
+    """``raw -> (stamp_ns, 37 doubles)`` through ``rosbags``' deserializer of the open reader."""
+
+    def decode(raw: bytes) -> tuple[int, np.ndarray]:
+        msg = reader.deserialize(raw, IMU_TYPE)
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        parts = [
+            [msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w],
+            msg.orientation_covariance,
+            [msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z],
+            msg.angular_velocity_covariance,
+            [msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z],
+            msg.linear_acceleration_covariance,
+        ]
+        return stamp, np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
+
+    return decode
+
+
+# --- opening a bag and choosing the topic -------------------------------------------------------------
+
+
+def open_bag(path: Path):
+    """An open ``AnyReader`` on a ROS 1 .bag, a ROS 2 bag folder or a single .mcap/.db3 file."""
+    from rosbags.highlevel import AnyReader
+
+    if not path.exists():
+        raise IngestError(f"{path}: cannot read (no such file or folder)")
+    reader = AnyReader([path])
+    reader.open()
+    return reader
+
+
+def storage_of(path: Path, reader) -> str:
+    if not reader.is2:
+        return "ros1 bag"
+    if path.is_dir():
+        found = {p.suffix for p in path.iterdir()}
+        return "ros2 bag (mcap)" if ".mcap" in found else "ros2 bag (sqlite3)"
+    return "ros2 bag (mcap)" if path.suffix == ".mcap" else "ros2 bag (sqlite3)"
+
+
+def choose_topic(topics: dict, wanted: str | None, path: Path) -> str:
+    """The IMU topic: the configured one, else the only sensor_msgs/msg/Imu topic of the bag."""
+    listing = ", ".join(f"{name} ({info.msgtype})" for name, info in sorted(topics.items())) or "none"
+    if wanted is not None:
+        if wanted not in topics:
+            raise IngestError(f"{path}: no topic {wanted!r} (sensor's topic:); the bag has {listing}")
+        if topics[wanted].msgtype != IMU_TYPE:
+            raise IngestError(f"{path}: topic {wanted!r} is {topics[wanted].msgtype}, expected {IMU_TYPE}")
+        return wanted
+    imu = sorted(name for name, info in topics.items() if info.msgtype == IMU_TYPE)
+    if len(imu) == 1:
+        return imu[0]
+    if not imu:
+        raise IngestError(f"{path}: no {IMU_TYPE} topic; the bag has {listing}")
+    raise IngestError(f"{path}: {len(imu)} {IMU_TYPE} topics ({', '.join(imu)}): set the sensor's topic:")
+
+
+def message_batches(reader, connections) -> Iterator[tuple[list[bytes], list[int]]]:
+    """(serialized messages, receive times in ns) of the given connections, BATCH_MESSAGES at a time."""
+    raw: list[bytes] = []
+    receive: list[int] = []
+    for _, timestamp, data in reader.messages(connections=connections):
+        raw.append(data)
+        receive.append(timestamp)
+        if len(raw) == BATCH_MESSAGES:
+            yield raw, receive
+            raw, receive = [], []
+    if raw:
+        yield raw, receive
+
+
+# --- samples and rejects --------------------------------------------------------------------------------
+
+
+@dataclass
+class _Stream:
+    """The accounting carried from batch to batch: message count, the latest usable time, the time
+    origin, whether the bag has gyro data, samples waiting to be handed on, and the events."""
+
+    time_source: str
+    n_messages: int = 0
+    latest_ns: int = _NEVER
+    origin_ns: int | None = None
+    gyro: bool | None = None
+    pending: list[dict] = field(default_factory=list)
+    pending_rows: int = 0
+    n_samples: int = 0
+    n_rejects: int = 0
+    first_reject: tuple[int, str, str] | None = None
+    backwards: list[int] = field(default_factory=list)
+    repeats: list[int] = field(default_factory=list)
+    steps: list[tuple[float, int]] = field(default_factory=list)
+    t_last: float | None = None
+
+
+def _reasons(decoded: Decoded, time_ns: np.ndarray, stream: _Stream) -> np.ndarray:
+    """Reason code per message (0: a sample); see REASONS. Updates the latest usable time."""
+    f = decoded.floats
+    gyro_no_data = f[:, _GYRO_COV] == NO_DATA
+    if stream.gyro is None:  # a bag whose IMU does not measure rates says so in (most of) its first batch
+        stream.gyro = bool(np.mean(gyro_no_data[~decoded.malformed]) < 0.5) if (~decoded.malformed).any() else True
+    code = np.zeros(f.shape[0], dtype=np.int8)
+    tests = [
+        decoded.malformed,
+        f[:, _ACCEL_COV] == NO_DATA,
+        gyro_no_data & stream.gyro,
+        ~np.isfinite(f[:, _ACCEL : _ACCEL + 3]).all(axis=1),
+        ~np.isfinite(f[:, _GYRO : _GYRO + 3]).all(axis=1) & stream.gyro,
+        time_ns == 0,
+    ]
+    for number, failed in enumerate(tests, start=1):
+        code[(code == 0) & failed] = number
+    usable = np.where(code == 0, time_ns, _NEVER)
+    before = np.maximum.accumulate(np.concatenate([[stream.latest_ns], usable]))[:-1]
+    code[(code == 0) & (usable < before)] = len(tests) + 1
+    code[(code == 0) & (usable == before)] = len(tests) + 2
+    stream.latest_ns = int(max(stream.latest_ns, usable.max(initial=_NEVER)))
+    return code
+
+
+def _reason_texts(time_name: str) -> list[str]:
+    return [
+        "",
+        "malformed Imu message",
+        "linear_acceleration_covariance[0] = -1 (no acceleration data)",
+        "angular_velocity_covariance[0] = -1 (no angular velocity data)",
+        "linear_acceleration not finite",
+        "angular_velocity not finite",
+        f"{time_name} is zero"
+        + (" (time_source: receive uses the receive time)" if time_name == "header.stamp" else ""),
+        f"{time_name} went backwards",
+        f"repeated {time_name}",
+    ]
+
+
+def _feed(stream: _Stream, decoded: Decoded, receive_ns: np.ndarray, on_samples, on_rejects) -> None:
+    time_ns = decoded.stamp_ns if stream.time_source == "header" else receive_ns
+    code = _reasons(decoded, time_ns, stream)
+    index = stream.n_messages + 1 + np.arange(code.size)
+    stream.n_messages += code.size
+    _reject(stream, decoded, receive_ns, code, index, on_rejects)
+    kept = code == 0
+    if not kept.any():
+        return
+    if stream.origin_ns is None:
+        stream.origin_ns = int(time_ns[kept][0])
+    t = (time_ns[kept] - stream.origin_ns) / 1e9
+    steps = np.diff(t if stream.t_last is None else np.concatenate([[stream.t_last], t]))
+    if steps.size:
+        stream.steps.append((float(np.median(steps)), steps.size))
+    stream.t_last = float(t[-1])
+    columns = {"t": t} | {a: decoded.floats[kept, _ACCEL + k] for k, a in enumerate(("ax", "ay", "az"))}
+    if stream.gyro:
+        columns |= {a: decoded.floats[kept, _GYRO + k] for k, a in enumerate(("gx", "gy", "gz"))}
+    stream.pending.append(columns | {"line": index[kept]})
+    stream.pending_rows += t.size
+    stream.n_samples += t.size
+    if stream.pending_rows >= FRAME_ROWS:
+        _flush(stream, on_samples)
+
+
+def _reject(stream: _Stream, decoded: Decoded, receive_ns, code, index, on_rejects) -> None:
+    bad = np.flatnonzero(code)
+    if not bad.size:
+        return
+    texts = _reason_texts("header.stamp" if stream.time_source == "header" else "receive time")
+    rows = [
+        (
+            int(index[i]),
+            texts[code[i]],
+            f"stamp {decoded.stamp_ns[i] / 1e9:.9f} s, received {receive_ns[i] / 1e9:.9f} s",
+        )
+        for i in bad.tolist()
+    ]
+    stream.backwards += [int(index[i]) for i in bad if code[i] == len(texts) - 2]
+    stream.repeats += [int(index[i]) for i in bad if code[i] == len(texts) - 1]
+    stream.n_rejects += len(rows)
+    stream.first_reject = stream.first_reject or rows[0]
+    on_rejects(rows)
+
+
+def _flush(stream: _Stream, on_samples) -> None:
+    if not stream.pending:
+        return
+    names = stream.pending[0].keys()
+    on_samples(pl.DataFrame({name: np.concatenate([part[name] for part in stream.pending]) for name in names}))
+    stream.pending, stream.pending_rows = [], 0
+
+
+def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dict:
+    """Read the sensor's IMU topic of a bag, handing samples (DataFrames of t, ax.., gx.., line) to
+    ``on_samples`` and rejects (message index, reason, text) to ``on_rejects``; returns the metadata in
+    the keys of the text formats' ingest."""
+    from rosbags.highlevel import AnyReaderError
+
+    path = Path(path)
+    time_source = sensor.get("time_source", "header")
+    try:
+        reader = open_bag(path)
+    except (AnyReaderError, OSError) as err:
+        raise IngestError(f"{path}: cannot read as a ROS bag ({' '.join(str(err).split())[:200]})") from None
+    try:
+        topic = choose_topic(reader.topics, sensor.get("topic"), path)
+        connections = [c for c in reader.connections if c.topic == topic]
+        ros2, reference = reader.is2, reference_decoder(reader)
+        stream = _Stream(time_source)
+        try:
+            for raw, receive in message_batches(reader, connections):
+                _feed(
+                    stream,
+                    decode_batch(raw, ros2, reference),
+                    np.asarray(receive, dtype=np.int64),
+                    on_samples,
+                    on_rejects,
+                )
+        except (AnyReaderError, OSError, ValueError) as err:
+            at = stream.n_messages
+            raise IngestError(
+                f"{path}: broken bag after message {at} of {topic} ({' '.join(str(err).split())[:200]})"
+            ) from None
+        _flush(stream, on_samples)
+        dialect = storage_of(path, reader)
+    finally:
+        reader.close()
+    return _meta(path, sensor, stream, topic, dialect)
+
+
+def _meta(path: Path, sensor: dict, stream: _Stream, topic: str, dialect: str) -> dict:
+    from allanflow.ingest import _weighted_median
+
+    if stream.n_samples == 0:
+        detail = (
+            f" (first reject, message {stream.first_reject[0]}: {stream.first_reject[1]})"
+            if stream.first_reject
+            else ""
+        )
+        raise IngestError(f"{path}: none of the {stream.n_messages} messages on {topic} is a usable sample{detail}")
+    rate_hz = 1.0 / _weighted_median(stream.steps) if stream.steps else None
+    return {
+        "format": "rosbag",
+        "file": str(path),
+        "dialect": dialect,
+        "encoding": "ROS 2 CDR" if dialect.startswith("ros2") else "ROS 1 serialization",
+        "topic": topic,
+        "clock": "header.stamp" if stream.time_source == "header" else "receive time",
+        "accel_unit_in": "m/s^2",
+        "rate_hz": rate_hz,
+        "rate_hz_config": sensor.get("rate_hz"),
+        "duration_s": stream.t_last or 0.0,
+        "discontinuities": {"wraps": [], "resets": [], "backwards": stream.backwards, "repeats": stream.repeats},
+        "channels": ["ax", "ay", "az"] + (["gx", "gy", "gz"] if stream.gyro else []),
+        "n_lines": stream.n_messages,
+        "n_recognised": 0,
+        "n_samples": stream.n_samples,
+        "n_rejects": stream.n_rejects,
+    }
