@@ -9,6 +9,7 @@ the writer's time only.
 from __future__ import annotations
 
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy as np
 from allanflow.rosbag import IMU_TYPE, message_layout
 
 STORAGES = ("ros1", "sqlite3", "mcap", "mcap-file")
-_BLOCK = 1 << 16  # messages prepared together
+BLOCK = 1 << 16  # messages prepared together
 
 
 def _template(ros2: bool, frame_id: str) -> tuple[bytes, object]:
@@ -66,46 +67,63 @@ def write_imu_bag(
     *,
     accel_cov0: np.ndarray | float = 0.0,
     gyro_cov0: np.ndarray | float = 0.0,
+    **options,
+) -> Path:
+    """Write an Imu bag from whole arrays: receive time and header stamp (ns, int64, n), accel (m/s^2)
+    and gyro (rad/s) as n x 3, covariance[0] of each per message; ``options`` as for
+    :func:`write_imu_blocks`."""
+    n = len(receive_ns)
+    cov = (np.broadcast_to(accel_cov0, n), np.broadcast_to(gyro_cov0, n))
+    parts = (receive_ns, stamp_ns, accel, gyro, *cov)
+    blocks = (tuple(a[i : i + BLOCK] for a in parts) for i in range(0, n, BLOCK))
+    return write_imu_blocks(path, storage, blocks, **options)
+
+
+def write_imu_blocks(
+    path: str | Path,
+    storage: str,
+    blocks: Iterable[tuple[np.ndarray, ...]],
+    *,
     topic: str = "/imu/data",
     frame_id: str = "imu_link",
     replace: dict[int, bytes] | None = None,
     other_topics: tuple[str, ...] = (),
 ) -> Path:
-    """Write an Imu bag: ``storage`` is ros1 (a .bag file), sqlite3 or mcap (a ROS 2 bag folder), or
-    mcap-file (that folder's single .mcap file alone at ``path``). Arrays: receive time and header
-    stamp (ns, int64, n), accel (m/s^2) and gyro (rad/s) as n x 3, covariance[0] per message.
-    ``replace``: message index (0-based) -> raw bytes to write instead (a malformed message).
-    ``other_topics``: std_msgs/msg/String topics with one message each (not IMU data)."""
+    """Write an Imu bag block by block (bounded memory for a bag of any length). ``storage``: ros1 (a
+    .bag file), sqlite3 or mcap (a ROS 2 bag folder), or mcap-file (that folder's single .mcap file
+    alone at ``path``). Each block: receive time, header stamp (ns), accel, gyro (n x 3), accel and gyro
+    covariance[0] (n). ``replace``: message index (0-based) -> raw bytes written instead (a malformed
+    message). ``other_topics``: std_msgs/msg/String topics with one message each (not IMU data)."""
     path, ros2 = Path(path), storage != "ros1"
     template, store = _template(ros2, frame_id)
-    if ros2:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
-        folder = path.with_name(path.name + ".folder") if storage == "mcap-file" else path
-        writer = Writer(folder, version=9, storage_plugin=plugin)
-    else:
-        from rosbags.rosbag1 import Writer
-
-        writer = Writer(path)
-    n = len(receive_ns)
-    cov = {"accel": np.broadcast_to(accel_cov0, n), "gyro": np.broadcast_to(gyro_cov0, n)}
+    folder = path.with_name(path.name + ".folder") if storage == "mcap-file" else path
+    writer = _writer(folder, storage)
+    written, size = 0, len(template)
     with writer:
         imu = writer.add_connection(topic, IMU_TYPE, typestore=store)
         for name in other_topics:
             text = store.types["std_msgs/msg/String"](data="hello")
             conn = writer.add_connection(name, "std_msgs/msg/String", typestore=store)
             raw = store.serialize_cdr(text, conn.msgtype) if ros2 else store.serialize_ros1(text, conn.msgtype)
-            writer.write(conn, int(receive_ns[0]), raw)
-        for start in range(0, n, _BLOCK):
-            part = slice(start, start + _BLOCK)
-            block = _messages(template, ros2, frame_id, stamp_ns[part], accel[part], gyro[part], cov["accel"][part],
-                              cov["gyro"][part])  # fmt: skip
-            data, size = memoryview(block.tobytes()), len(template)
-            for k, when in enumerate(receive_ns[part].tolist()):
-                message = (replace or {}).get(start + k)
+            writer.write(conn, 0, raw)
+        for receive, *fields in blocks:
+            data = memoryview(_messages(template, ros2, frame_id, *fields).tobytes())
+            for k, when in enumerate(receive.tolist()):
+                message = (replace or {}).get(written + k)
                 writer.write(imu, when, message if message is not None else data[k * size : (k + 1) * size])
+            written += len(receive)
     if storage == "mcap-file":
         next(folder.glob("*.mcap")).replace(path)
         shutil.rmtree(folder)
     return path
+
+
+def _writer(path: Path, storage: str):
+    if storage == "ros1":
+        from rosbags.rosbag1 import Writer
+
+        return Writer(path)
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+    return Writer(path, version=9, storage_plugin=plugin)

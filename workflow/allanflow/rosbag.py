@@ -80,29 +80,41 @@ def decode_batch(messages: list[bytes], ros2: bool, reference: Callable | None =
     """Decode a batch of serialized Imu messages. ``reference(raw) -> (stamp_ns, 37 doubles)`` is the
     library's deserializer (raising on a malformed message), used to confirm each layout."""
     n = len(messages)
-    out = Decoded(np.zeros(n, dtype=np.int64), np.full((n, _FLOATS), np.nan), np.zeros(n, dtype=bool))
+    out = empty_decoded(n)
     lengths = np.fromiter(map(len, messages), dtype=np.int64, count=n)
     for length in np.unique(lengths).tolist():
         where = np.flatnonzero(lengths == length)
-        if length < 16:
-            out.malformed[where] = True
-            continue
-        buffer = b"".join([messages[i] for i in where])
-        keys = _frame_id_keys(np.frombuffer(buffer, dtype=np.uint8).reshape(where.size, length), ros2)
-        for key in np.unique(keys).tolist():
-            dtype = message_layout(ros2, key // 2, bool(key % 2), length)
-            group = where[keys == key]
-            if dtype is None:
-                out.malformed[group] = True
-                continue
-            view = np.frombuffer(buffer, dtype=dtype)[keys == key]
-            stamp = view["sec"].astype(np.int64) * 1_000_000_000 + view["nsec"].astype(np.int64)
-            if reference is not None and not _agrees(reference, messages[group[0]], stamp[0], view["f"][0]):
-                _decode_each(group, messages, reference, out)
-                continue
-            out.stamp_ns[group] = stamp
-            out.floats[group] = view["f"]
+        rows = np.frombuffer(b"".join([messages[i] for i in where]), dtype=np.uint8).reshape(where.size, length)
+        decode_rows(rows, ros2, reference, out, where)
     return out
+
+
+def empty_decoded(n: int) -> Decoded:
+    return Decoded(np.zeros(n, dtype=np.int64), np.full((n, _FLOATS), np.nan), np.zeros(n, dtype=bool))
+
+
+def decode_rows(rows: np.ndarray, ros2: bool, reference: Callable | None, out: Decoded, where: np.ndarray) -> None:
+    """Decode messages of one length (``rows``: n x L contiguous bytes) into ``out`` at ``where``."""
+    length = rows.shape[1]
+    if length < 16:
+        out.malformed[where] = True
+        return
+    keys = _frame_id_keys(rows, ros2)
+    records = rows.reshape(-1)
+    for key in np.unique(keys).tolist():
+        dtype = message_layout(ros2, key // 2, bool(key % 2), length)
+        mask = keys == key
+        group = where[mask]
+        if dtype is None:
+            out.malformed[group] = True
+            continue
+        view = records.view(dtype)[mask]
+        stamp = view["sec"].astype(np.int64) * 1_000_000_000 + view["nsec"].astype(np.int64)
+        if reference is not None and not _agrees(reference, rows[mask][0].tobytes(), stamp[0], view["f"][0]):
+            _decode_each(group, [row.tobytes() for row in rows[mask]], reference, out)
+            continue
+        out.stamp_ns[group] = stamp
+        out.floats[group] = view["f"]
 
 
 def _agrees(reference: Callable, raw: bytes, stamp_ns: int, floats: np.ndarray) -> bool:
@@ -114,9 +126,10 @@ def _agrees(reference: Callable, raw: bytes, stamp_ns: int, floats: np.ndarray) 
 
 
 def _decode_each(group: np.ndarray, messages: list[bytes], reference: Callable, out: Decoded) -> None:
-    for i in group.tolist():
+    """Messages one by one through the reference (``messages`` aligned with ``group``)."""
+    for i, raw in zip(group.tolist(), messages):
         try:
-            out.stamp_ns[i], out.floats[i] = reference(messages[i])
+            out.stamp_ns[i], out.floats[i] = reference(raw)
         except Exception:  # noqa: BLE001 - the library raises several types for a message it cannot read
             out.malformed[i] = True
 
@@ -180,11 +193,67 @@ def choose_topic(topics: dict, wanted: str | None, path: Path) -> str:
     raise IngestError(f"{path}: {len(imu)} {IMU_TYPE} topics ({', '.join(imu)}): set the sensor's topic:")
 
 
+def decoded_batches(reader, topic: str, reference: Callable) -> Iterator[tuple[Decoded, np.ndarray]]:
+    """(decoded messages, receive times in ns) of the topic in the bag's order, about BATCH_MESSAGES at
+    a time: chunk by chunk with numpy for plain MCAP, else through ``rosbags``' message loop."""
+    from allanflow import mcapfast
+
+    fast = mcapfast.storages(reader, topic)
+    if fast is None:
+        connections = [c for c in reader.connections if c.topic == topic]
+        for raw, receive in message_batches(reader, connections):
+            yield decode_batch(raw, reader.is2, reference), np.asarray(receive, dtype=np.int64)
+        return
+    pending: list[tuple[Decoded, np.ndarray]] = []
+    for part, channels, chunks in fast:
+        for chunk in chunks:
+            pending.append(
+                _decode_chunk(mcapfast.chunk_messages(mcapfast.chunk_bytes(part, chunk), channels), reference)
+            )
+            if sum(p[1].size for p in pending) >= BATCH_MESSAGES:
+                yield _concat(pending)
+                pending = []
+    if pending:
+        yield _concat(pending)
+
+
+def _decode_chunk(pieces, reference: Callable) -> tuple[Decoded, np.ndarray]:
+    """One MCAP chunk's messages decoded, in log-time order (ties in file order, as rosbags yields)."""
+    pieces = list(pieces)
+    receive = np.concatenate([times for times, _ in pieces]) if pieces else np.zeros(0, dtype=np.int64)
+    out, at = empty_decoded(receive.size), 0
+    for times, messages in pieces:
+        where = np.arange(at, at + times.size)
+        if isinstance(messages, list):
+            single = decode_batch(messages, True, reference)
+            out.stamp_ns[where], out.floats[where], out.malformed[where] = (
+                single.stamp_ns,
+                single.floats,
+                single.malformed,
+            )
+        else:
+            decode_rows(messages, True, reference, out, where)
+        at += times.size
+    if receive.size > 1 and np.any(np.diff(receive) < 0):
+        order = np.argsort(receive, kind="stable")
+        out = Decoded(out.stamp_ns[order], out.floats[order], out.malformed[order])
+        receive = receive[order]
+    return out, receive
+
+
+def _concat(parts: list[tuple[Decoded, np.ndarray]]) -> tuple[Decoded, np.ndarray]:
+    decoded = Decoded(
+        *(np.concatenate([getattr(d, name) for d, _ in parts]) for name in ("stamp_ns", "floats", "malformed"))
+    )
+    return decoded, np.concatenate([r for _, r in parts])
+
+
 def message_batches(reader, connections) -> Iterator[tuple[list[bytes], list[int]]]:
     """(serialized messages, receive times in ns) of the given connections, BATCH_MESSAGES at a time."""
     raw: list[bytes] = []
     receive: list[int] = []
-    for _, timestamp, data in reader.messages(connections=connections):
+    messages = reader.readers[0].messages if len(reader.readers) == 1 else reader.messages  # no merge of one
+    for _, timestamp, data in messages(connections=connections):
         raw.append(data)
         receive.append(timestamp)
         if len(raw) == BATCH_MESSAGES:
@@ -326,18 +395,10 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
         raise IngestError(f"{path}: cannot read as a ROS bag ({' '.join(str(err).split())[:200]})") from None
     try:
         topic = choose_topic(reader.topics, sensor.get("topic"), path)
-        connections = [c for c in reader.connections if c.topic == topic]
-        ros2, reference = reader.is2, reference_decoder(reader)
         stream = _Stream(time_source)
         try:
-            for raw, receive in message_batches(reader, connections):
-                _feed(
-                    stream,
-                    decode_batch(raw, ros2, reference),
-                    np.asarray(receive, dtype=np.int64),
-                    on_samples,
-                    on_rejects,
-                )
+            for decoded, receive in decoded_batches(reader, topic, reference_decoder(reader)):
+                _feed(stream, decoded, receive, on_samples, on_rejects)
         except (AnyReaderError, OSError, ValueError) as err:
             at = stream.n_messages
             raise IngestError(
