@@ -14,12 +14,11 @@ import tty
 from pathlib import Path
 
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
-
 from allanflow import ingest
 from allanflow.record import LogFile, RecordError, host_stamp, split_lines
 from allanflow.tables import HOST_STAMP, host_seconds
+from hypothesis import given
+from hypothesis import strategies as st
 
 REPO = Path(__file__).resolve().parents[1]
 RATE_HZ = 100.0

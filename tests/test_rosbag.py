@@ -8,14 +8,13 @@ import math
 import numpy as np
 import polars as pl
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
 from allanflow import ingest, mcapfast, rosbag
 from allanflow.bagwrite import write_imu_bag
 from allanflow.config import validate
 from allanflow.errors import ConfigError, IngestError
 from allanflow.io import read_table
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 N = 3000
 T0_NS = 1_700_000_000_123_456_789
