@@ -1,0 +1,133 @@
+"""Ingest of a long ROS 2 MCAP bag (default 8 h at 400 Hz: 11.5 M sensor_msgs/msg/Imu messages) against
+rosbags' own reading loop, side by side: wall time and peak RSS, each in a fresh process.
+
+Two baselines: rosbags' bare reading loop ``for connection, timestamp, raw in reader.messages(...)``
+(the floor of any reader built on it: it touches every message and decodes none), and, with
+--deserialize, the loop the rosbags documentation shows, which also calls ``reader.deserialize`` on every
+message and keeps the stamp and six readings in preallocated numpy arrays (about 60 µs a message: 12 min
+for 8 h, so measure it on a shorter bag). Neither writes Parquet. The ingest is the whole stage,
+``allanflow.ingest.run``: samples.parquet and rejects.csv out.
+
+The bag is written once by rosbags' MCAP writer (several minutes for 8 h) and kept under --dir.
+
+    nice python benchmarks/bench_rosbag.py [--hours 8] [--rate-hz 400] [--deserialize] [--dir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+BLOCK = 1 << 16
+
+
+def blocks(n: int, rate_hz: float):
+    """Deterministic static IMU data, BLOCK messages at a time (see bagwrite.write_imu_blocks)."""
+    rng = np.random.default_rng(0)
+    step_ns = int(round(1e9 / rate_hz))
+    for start in range(0, n, BLOCK):
+        k = min(BLOCK, n - start)
+        stamp = 1_700_000_000_000_000_000 + (start + np.arange(k, dtype=np.int64)) * step_ns
+        accel = rng.normal(0.0, 0.02, (k, 3)) + [0.0, 0.0, 9.80665]
+        gyro = rng.normal(0.0, 0.001, (k, 3))
+        yield stamp + 200_000, stamp, accel, gyro, np.full(k, 1e-4), np.full(k, 1e-6)
+
+
+def make_bag(folder: Path, hours: float, rate_hz: float) -> tuple[Path, int]:
+    from allanflow.bagwrite import write_imu_blocks
+
+    n = int(hours * 3600 * rate_hz)
+    bag = folder / f"imu_{hours:g}h_{rate_hz:g}hz"
+    if not (bag / "metadata.yaml").exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        started = time.perf_counter()
+        write_imu_blocks(bag, "mcap", blocks(n, rate_hz))
+        print(f"wrote {bag} ({n:,} messages) in {time.perf_counter() - started:.0f} s", flush=True)
+    return bag, n
+
+
+def child_ingest(bag: Path, out: Path) -> dict:
+    from allanflow import ingest
+
+    meta = ingest.run(str(bag), {"sensor": {"format": "rosbag"}, "session": "bench"}, str(out / "samples.parquet"),
+                      str(out / "rejects.csv"))  # fmt: skip
+    return {"n": meta["n_samples"], "status": meta["status"]}
+
+
+def child_loop(bag: Path, out: Path) -> dict:
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        connections = [c for c in reader.connections if c.msgtype == "sensor_msgs/msg/Imu"]
+        k = 0
+        for _connection, _timestamp, _raw in reader.messages(connections=connections):
+            k += 1
+    return {"n": k, "status": "ok"}
+
+
+def child_deserialize(bag: Path, out: Path) -> dict:
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        connections = [c for c in reader.connections if c.msgtype == "sensor_msgs/msg/Imu"]
+        n = sum(c.msgcount for c in connections)
+        t, values, k = np.empty(n, dtype=np.int64), np.empty((n, 6)), 0
+        for connection, _timestamp, raw in reader.messages(connections=connections):
+            msg = reader.deserialize(raw, connection.msgtype)
+            t[k] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            a, g = msg.linear_acceleration, msg.angular_velocity
+            values[k] = (a.x, a.y, a.z, g.x, g.y, g.z)
+            k += 1
+    return {"n": k, "status": "ok"}
+
+
+CHILDREN = {"ingest": child_ingest, "loop": child_loop, "deserialize": child_deserialize}
+LABELS = {"ingest": "allanflow ingest (bag -> Parquet)", "loop": "rosbags reading loop (no decoding)",
+          "deserialize": "rosbags loop + deserialize"}  # fmt: skip
+
+
+def measure(kind: str, bag: Path, out: Path) -> dict:
+    """Run one measurement in a fresh process: wall seconds and its peak RSS."""
+    started = time.perf_counter()
+    done = subprocess.run([sys.executable, __file__, "--child", kind, "--bag", str(bag), "--dir", str(out)],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    wall = time.perf_counter() - started
+    return json.loads(done.stdout.strip().splitlines()[-1]) | {"wall_s": wall}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--hours", type=float, default=8.0)
+    p.add_argument("--rate-hz", type=float, default=400.0)
+    p.add_argument("--dir", type=Path, default=Path("/tmp/allanflow-bench-rosbag"))
+    p.add_argument("--deserialize", action="store_true", help="also time the loop with reader.deserialize")
+    p.add_argument("--child", choices=list(CHILDREN), help=argparse.SUPPRESS)
+    p.add_argument("--bag", type=Path, help=argparse.SUPPRESS)
+    a = p.parse_args()
+    if a.child:
+        result = CHILDREN[a.child](a.bag, a.dir)
+        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        print(json.dumps(result | {"peak_mb": peak_mb}))
+        return
+    bag, n = make_bag(a.dir, a.hours, a.rate_hz)
+    size_mb = sum(f.stat().st_size for f in bag.iterdir()) / 1e6
+    print(f"{a.hours:g} h x {a.rate_hz:g} Hz ROS 2 MCAP bag: {n:,} messages, {size_mb:,.0f} MB")
+    kinds = ["ingest", "loop"] + (["deserialize"] if a.deserialize else [])
+    results = {kind: measure(kind, bag, a.dir) for kind in kinds}
+    assert all(r["n"] == n for r in results.values()), (results, n)
+    print(f"{'':40} {'wall s':>9} {'peak RSS MB':>12} {'messages/s':>12} {'ingest / this':>14}")
+    ours = results["ingest"]
+    for kind, r in results.items():
+        ratio = f"{ours['wall_s'] / r['wall_s']:.3f}" if kind != "ingest" else ""
+        print(f"{LABELS[kind]:40} {r['wall_s']:9.1f} {r['peak_mb']:12.0f} {n / r['wall_s']:12,.0f} {ratio:>14}")
+
+
+if __name__ == "__main__":
+    main()
