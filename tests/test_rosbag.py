@@ -61,6 +61,8 @@ def planted(storage: str) -> dict:
     stamp[601:604] = stamp[598] - np.arange(3)  # three more behind the latest usable time
     stamp[700] = 0
     stamp[800] = stamp[801]  # the next one then repeats it
+    stamp[1100] += 3600 * 10**9  # an hour in the future: not believed, and no reason to reject what follows
+    stamp[1200] -= 6 * 10**9  # six seconds behind
     replace = {900: b"\x00\x01\x00\x00truncated", 1000: _other_frame_message(storage, int(stamp[1000]), 0.25)}
     accel[1000] = [0.25, 0.5, 9.8]
     gyro[1000] = [0.25, -0.25, 0.125]
@@ -70,28 +72,30 @@ def planted(storage: str) -> dict:
 
 def expected_reasons(data: dict) -> list[str | None]:
     """The reason of every message (None: a sample), worked out one message at a time."""
-    texts = rosbag._reason_texts("header.stamp")
+    texts = rosbag.reason_texts("header.stamp")
     latest, out = -math.inf, []
     for i in range(N):
         accel, gyro, stamp = data["accel"][i], data["gyro"][i], int(data["stamp"][i])
         reason = None
         if i == 900:
-            reason = texts[1]
+            reason = texts[rosbag.MALFORMED]
         elif data["accel_cov0"][i] == -1:
-            reason = texts[2]
+            reason = texts[rosbag.ACCEL_NO_DATA]
         elif data["gyro_cov0"][i] == -1:
-            reason = texts[3]
+            reason = texts[rosbag.GYRO_NO_DATA]
         elif not np.isfinite(accel).all():
-            reason = texts[4]
+            reason = texts[rosbag.ACCEL_NAN]
         elif not np.isfinite(gyro).all():
-            reason = texts[5]
+            reason = texts[rosbag.GYRO_NAN]
         elif stamp == 0:
-            reason = texts[6]
+            reason = texts[rosbag.ZERO]
+        elif abs(stamp - int(data["receive"][i]) + 1_000_000) > 5e9:  # the bag's usual offset is -1 ms
+            reason = texts[rosbag.FAR]
         elif stamp < latest:
-            reason = texts[7]
+            reason = texts[rosbag.BACKWARDS]
         elif stamp == latest:
-            reason = texts[8]
-        if reason is None or reason in (texts[7], texts[8]):
+            reason = texts[rosbag.REPEATED]
+        if reason is None or reason in (texts[rosbag.BACKWARDS], texts[rosbag.REPEATED]):
             latest = max(latest, stamp)
         out.append(reason)
     return out

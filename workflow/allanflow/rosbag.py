@@ -276,6 +276,7 @@ class _Stream:
     latest_ns: int = _NEVER
     origin_ns: int | None = None
     gyro: bool | None = None
+    offset_ns: int | None = None  # usual header stamp - receive time
     pending: list[dict] = field(default_factory=list)
     pending_rows: int = 0
     n_samples: int = 0
@@ -287,49 +288,73 @@ class _Stream:
     t_last: float | None = None
 
 
-def _reasons(decoded: Decoded, time_ns: np.ndarray, stream: _Stream) -> np.ndarray:
-    """Reason code per message (0: a sample); see REASONS. Updates the latest usable time."""
+MALFORMED, ACCEL_NO_DATA, GYRO_NO_DATA, ACCEL_NAN, GYRO_NAN, ZERO, FAR, BACKWARDS, REPEATED = range(1, 10)
+STAMP_SLACK_NS = 5_000_000_000  # a header stamp this far off the receive clock's usual offset is not believed
+
+
+def _reasons(decoded: Decoded, time_ns: np.ndarray, receive_ns: np.ndarray, stream: _Stream) -> np.ndarray:
+    """Reason code per message (0: a sample; see reason_texts). Updates the carried time state."""
     f = decoded.floats
     gyro_no_data = f[:, _GYRO_COV] == NO_DATA
     if stream.gyro is None:  # a bag whose IMU does not measure rates says so in (most of) its first batch
         stream.gyro = bool(np.mean(gyro_no_data[~decoded.malformed]) < 0.5) if (~decoded.malformed).any() else True
     code = np.zeros(f.shape[0], dtype=np.int8)
-    tests = [
-        decoded.malformed,
-        f[:, _ACCEL_COV] == NO_DATA,
-        gyro_no_data & stream.gyro,
-        ~np.isfinite(f[:, _ACCEL : _ACCEL + 3]).all(axis=1),
-        ~np.isfinite(f[:, _GYRO : _GYRO + 3]).all(axis=1) & stream.gyro,
-        time_ns == 0,
-    ]
-    for number, failed in enumerate(tests, start=1):
+    tests = {
+        MALFORMED: decoded.malformed,
+        ACCEL_NO_DATA: f[:, _ACCEL_COV] == NO_DATA,
+        GYRO_NO_DATA: gyro_no_data & stream.gyro,
+        ACCEL_NAN: ~np.isfinite(f[:, _ACCEL : _ACCEL + 3]).all(axis=1),
+        GYRO_NAN: ~np.isfinite(f[:, _GYRO : _GYRO + 3]).all(axis=1) & stream.gyro,
+        ZERO: time_ns == 0,
+    }
+    for number, failed in tests.items():
         code[(code == 0) & failed] = number
+    if stream.time_source == "header":
+        _far_stamps(code, time_ns - receive_ns, stream)
     usable = np.where(code == 0, time_ns, _NEVER)
     before = np.maximum.accumulate(np.concatenate([[stream.latest_ns], usable]))[:-1]
-    code[(code == 0) & (usable < before)] = len(tests) + 1
-    code[(code == 0) & (usable == before)] = len(tests) + 2
+    code[(code == 0) & (usable < before)] = BACKWARDS
+    code[(code == 0) & (usable == before)] = REPEATED
     stream.latest_ns = int(max(stream.latest_ns, usable.max(initial=_NEVER)))
     return code
 
 
-def _reason_texts(time_name: str) -> list[str]:
-    return [
-        "",
-        "malformed Imu message",
-        "linear_acceleration_covariance[0] = -1 (no acceleration data)",
-        "angular_velocity_covariance[0] = -1 (no angular velocity data)",
-        "linear_acceleration not finite",
-        "angular_velocity not finite",
-        f"{time_name} is zero"
+def _far_stamps(code: np.ndarray, offset_ns: np.ndarray, stream: _Stream) -> None:
+    """Mark stamps far off the usual offset between the stamps and the receive clock: one stamp in the
+    far future would otherwise make every later message "backwards". The usual offset is the median of
+    the previous batch's (a clock step is followed after one batch)."""
+    ok = code == 0
+    if not ok.any():
+        return
+    if stream.offset_ns is None:
+        stream.offset_ns = int(np.median(offset_ns[ok]))
+    code[ok & (np.abs(offset_ns - stream.offset_ns) > STAMP_SLACK_NS)] = FAR
+    stream.offset_ns = int(np.median(offset_ns[ok]))
+
+
+def reason_texts(time_name: str) -> dict[int, str]:
+    """The reject reason of each code, for the time source's name (header.stamp or receive time)."""
+    return {
+        MALFORMED: "malformed Imu message",
+        ACCEL_NO_DATA: "linear_acceleration_covariance[0] = -1 (no acceleration data)",
+        GYRO_NO_DATA: "angular_velocity_covariance[0] = -1 (no angular velocity data)",
+        ACCEL_NAN: "linear_acceleration not finite",
+        GYRO_NAN: "angular_velocity not finite",
+        ZERO: f"{time_name} is zero"
         + (" (time_source: receive uses the receive time)" if time_name == "header.stamp" else ""),
-        f"{time_name} went backwards",
-        f"repeated {time_name}",
-    ]
+        FAR: f"{time_name} more than {STAMP_SLACK_NS / 1e9:g} s off the receive clock (usual offset)",
+        BACKWARDS: f"{time_name} went backwards",
+        REPEATED: f"repeated {time_name}",
+    }
+
+
+def _seconds(ns: int) -> str:
+    return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
 
 
 def _feed(stream: _Stream, decoded: Decoded, receive_ns: np.ndarray, on_samples, on_rejects) -> None:
     time_ns = decoded.stamp_ns if stream.time_source == "header" else receive_ns
-    code = _reasons(decoded, time_ns, stream)
+    code = _reasons(decoded, time_ns, receive_ns, stream)
     index = stream.n_messages + 1 + np.arange(code.size)
     stream.n_messages += code.size
     _reject(stream, decoded, receive_ns, code, index, on_rejects)
@@ -357,17 +382,17 @@ def _reject(stream: _Stream, decoded: Decoded, receive_ns, code, index, on_rejec
     bad = np.flatnonzero(code)
     if not bad.size:
         return
-    texts = _reason_texts("header.stamp" if stream.time_source == "header" else "receive time")
+    texts = reason_texts("header.stamp" if stream.time_source == "header" else "receive time")
     rows = [
         (
             int(index[i]),
             texts[code[i]],
-            f"stamp {decoded.stamp_ns[i] / 1e9:.9f} s, received {receive_ns[i] / 1e9:.9f} s",
+            f"stamp {_seconds(int(decoded.stamp_ns[i]))} s, received {_seconds(int(receive_ns[i]))} s",
         )
         for i in bad.tolist()
     ]
-    stream.backwards += [int(index[i]) for i in bad if code[i] == len(texts) - 2]
-    stream.repeats += [int(index[i]) for i in bad if code[i] == len(texts) - 1]
+    stream.backwards += index[bad[code[bad] == BACKWARDS]].tolist()
+    stream.repeats += index[bad[code[bad] == REPEATED]].tolist()
     stream.n_rejects += len(rows)
     stream.first_reject = stream.first_reject or rows[0]
     on_rejects(rows)
