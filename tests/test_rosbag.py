@@ -3,7 +3,10 @@ writers, with planted faults; every message a sample or a reject with its reason
 
 from __future__ import annotations
 
+import json
 import math
+import shutil
+import subprocess
 
 import numpy as np
 import polars as pl
@@ -290,3 +293,81 @@ def test_numpy_decoding_equals_the_rosbags_deserializer(ros2, frame_ids, values,
         stamp, floats = decode(raw)
         assert fast.stamp_ns[k] == stamp and not fast.malformed[k]
         assert np.array_equal(fast.floats[k], floats, equal_nan=True)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    faults=st.lists(
+        st.tuples(
+            st.integers(0, 199), st.sampled_from(["nan", "acc_flag", "gyro_flag", "repeat", "back", "zero", "far"])
+        ),
+        max_size=30,
+    ),
+    storage=st.sampled_from(["ros1", "mcap-file"]),
+)
+def test_samples_and_rejects_add_up_to_the_messages(tmp_path_factory, faults, storage):
+    """Any mix of faults: every message is a sample or a reject, samples' times increase strictly."""
+    n = 200
+    receive = T0_NS + np.arange(n, dtype=np.int64) * STEP_NS
+    stamp, accel, gyro = receive.copy(), np.zeros((n, 3)) + [0, 0, 9.8], np.zeros((n, 3))
+    accel_cov0, gyro_cov0 = np.zeros(n), np.zeros(n)
+    for i, kind in faults:
+        if kind == "nan":
+            accel[i, 0] = np.nan
+        elif kind == "acc_flag":
+            accel_cov0[i] = -1
+        elif kind == "gyro_flag":
+            gyro_cov0[i] = -1
+        elif kind == "repeat" and i:
+            stamp[i] = stamp[i - 1]
+        elif kind == "back" and i:
+            stamp[i] = stamp[i - 1] - 7 * STEP_NS
+        elif kind == "zero":
+            stamp[i] = 0
+        elif kind == "far":
+            stamp[i] += 10**12
+    bag = tmp_path_factory.mktemp("prop") / ("p.bag" if storage == "ros1" else "p.mcap")
+    write_imu_bag(bag, storage, receive, stamp, accel, gyro, accel_cov0=accel_cov0, gyro_cov0=gyro_cov0)
+    try:
+        result = ingest.ingest(bag, {"format": "rosbag"})
+    except IngestError as err:
+        assert "none of the 200 messages" in str(err)
+        return
+    lines = sorted(result.samples["line"].to_list() + [r[0] for r in result.rejects])
+    assert lines == list(range(1, n + 1))
+    assert result.meta["n_samples"] + result.meta["n_rejects"] == n
+    assert (result.samples["t"].diff().drop_nulls() > 0).all()
+
+
+@pytest.mark.slow
+def test_a_bag_session_added_by_the_cli_runs_through_the_workflow(tmp_path, repo):
+    """allanflow add puts a ROS 2 bag folder into a commented config; Snakemake takes it to a report."""
+    root = tmp_path / "project"
+    root.mkdir()
+    shutil.copy(repo / "Snakefile", root / "Snakefile")
+    shutil.copytree(repo / "workflow", root / "workflow", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    (root / "raw").mkdir()
+    n = 6000  # 20 min at 5 Hz
+    rng = np.random.default_rng(3)
+    receive = T0_NS + np.arange(n, dtype=np.int64) * 200_000_000
+    accel = rng.normal(0.0, 0.01, (n, 3)) + [0.0, 0.0, 9.80665]
+    accel[17, 2] = np.nan
+    write_imu_bag(
+        root / "raw" / "static_run", "mcap", receive, receive - 5_000_000, accel, rng.normal(0.0, 1e-3, (n, 3))
+    )
+    (root / "config.yaml").write_text(
+        "# lab config\nsensors:\n  old:\n    format: csv  # kept\n    columns: {ax: a}\n    rate_hz: 5\n"
+        "sessions: {}\n\nallan:\n  taus: 5   # points per decade\nqc:\n  min_kept_s: 300\n"
+    )
+    add = subprocess.run(["allanflow", "add", "raw/static_run", "--sensor", "rosimu", "--format", "rosbag", "--warmup", "60"],
+                         cwd=root, capture_output=True, text=True)  # fmt: skip
+    assert add.returncode == 0, add.stderr
+    text = (root / "config.yaml").read_text()
+    assert "# lab config" in text and "format: csv  # kept" in text and "taus: 5   # points per decade" in text
+    result = subprocess.run(["snakemake", "--cores", "2"], cwd=root, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-3000:]
+    rejects = pl.read_csv(root / "results" / "static_run" / "rejects.csv")
+    assert rejects["line"].to_list() == [18] and rejects["reason"].to_list() == ["linear_acceleration not finite"]
+    qc = json.loads((root / "results" / "static_run" / "qc.json").read_text())
+    assert qc["rate_hz"] == pytest.approx(5.0, rel=1e-9) and qc["warmup_s"] == 60
+    assert "ros2 bag (mcap)" in (root / "results" / "static_run" / "report.html").read_text()
