@@ -155,6 +155,31 @@ def test_capture_by_duration_adds_the_session_with_the_comments_intact(tmp_path)
     assert meta["n_lines"] == meta["n_recognised"] + meta["n_samples"] + meta["n_rejects"] == len(recorded)
 
 
+def test_ctrl_c_ends_the_capture_with_every_received_line_written(tmp_path):
+    master, slave, port = _pty()
+    out = tmp_path / "cap.log"  # plain text this time
+    proc = _start(["--port", port, "--baud", "115200", "--out", str(out)], tmp_path)
+    device = FakeMPU6050(master, pause_at_s=10.0)
+    try:
+        _wait_for(out, proc)
+        time.sleep(0.3)
+        device.start()
+        time.sleep(1.5)
+        device.stop.set()
+        device.join(5)
+        time.sleep(0.3)  # the last lines reach the recorder
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        device.stop.set()
+        os.close(slave)
+        os.close(master)
+    assert proc.returncode == 0, stderr.decode()
+    lines = out.read_bytes().splitlines(keepends=True)
+    assert [line[28:] for line in lines] == [data for _, data in device.sent]  # nothing lost on a clean stop
+    assert f"{len(lines):,} lines" in stderr.decode().strip().splitlines()[-1]
+
+
 def test_record_refuses_to_overwrite_and_leaves_the_file(tmp_path):
     existing = tmp_path / "old.log.gz"
     existing.write_bytes(b"precious")
