@@ -178,8 +178,9 @@ def _check_ids(config: dict) -> None:
             folded[name.lower()] = name
 
 
-def _check_raw(sid: str, raw: str, base_dir: Path) -> None:
-    """A raw path is taken literally and must name a regular file (not a directory, FIFO or device)."""
+def _check_raw(sid: str, raw: str, base_dir: Path, folder_ok: bool = False) -> None:
+    """A raw path is taken literally and must name a regular file (not a directory, FIFO or device);
+    a directory only where ``folder_ok`` (a ROS 2 bag is a folder)."""
     key = f"config: sessions.{sid}.raw"
     if PATH_FORBIDDEN.search(raw):
         raise ConfigError(
@@ -192,7 +193,7 @@ def _check_raw(sid: str, raw: str, base_dir: Path) -> None:
         raise ConfigError(f"{key}: file not found: {raw}") from None
     except OSError as err:
         raise ConfigError(f"{key}: cannot read {raw} ({err.strerror})") from None
-    if not stat.S_ISREG(mode):
+    if not stat.S_ISREG(mode) and not (folder_ok and stat.S_ISDIR(mode)):
         kind = "a directory" if stat.S_ISDIR(mode) else ("a FIFO" if stat.S_ISFIFO(mode) else "not a regular file")
         raise ConfigError(f"{key}: {raw} is {kind}, expected a regular file")
 
@@ -214,7 +215,7 @@ def validate(config: dict, base_dir: str | Path = ".") -> None:
             raise ConfigError(
                 f"config: sessions.{sid}.sensor: unknown sensor {session['sensor'][:80]!r} (known: {known})"
             )
-        _check_raw(sid, session["raw"], Path(base_dir))
+        _check_raw(sid, session["raw"], Path(base_dir), folder_ok=config["sensors"][session["sensor"]]["format"] == "rosbag")
     for sid, sensor in config["sensors"].items():
         if sensor["format"] == "csv" and "columns" not in sensor:
             raise ConfigError(f"config: sensors.{sid}.columns: required for format csv")

@@ -1,0 +1,467 @@
+"""Ingest of ``format: rosbag``: sensor_msgs/msg/Imu messages of a ROS 1 ``.bag``, a ROS 2 bag folder
+(sqlite3 or MCAP storage) or a single ``.mcap``/``.db3`` file, read with ``rosbags`` (no ROS install).
+
+Every message on the IMU topic is either a sample or a reject with a reason, so
+``n_samples + n_rejects == n_lines``, where a "line" is a message: ``samples.line`` and ``rejects.line``
+hold its 1-based index among the topic's messages, in the bag's order.
+
+Messages are decoded in batches with numpy: an Imu message has a fixed layout once the length of its
+``header.frame_id`` is known, so a batch of one layout is one structured array. The first message of
+each layout in a batch is checked against ``rosbags``' own deserializer; a layout that does not agree
+(a custom type under the same name) is decoded message by message with that deserializer instead.
+Memory is bounded by the batch size, whatever the bag's length.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from allanflow.errors import IngestError
+
+IMU_TYPE = "sensor_msgs/msg/Imu"
+BATCH_MESSAGES = 1 << 16  # messages decoded together
+FRAME_ROWS = 1 << 20  # samples handed on together (one Parquet row group)
+TIME_SOURCES = ("header", "receive")
+_FLOATS = 37  # orientation (4), its covariance (9), angular velocity (3), covariance, acceleration, covariance
+_GYRO, _GYRO_COV, _ACCEL, _ACCEL_COV = 13, 16, 25, 28
+NO_DATA = -1.0  # covariance[0] == -1: "no estimate of this quantity" (sensor_msgs/Imu)
+_NEVER = np.iinfo(np.int64).min
+
+
+@dataclass
+class Decoded:
+    """A batch of messages as arrays: header stamp (ns), the 37 doubles (n x 37), malformed flags."""
+
+    stamp_ns: np.ndarray
+    floats: np.ndarray
+    malformed: np.ndarray
+
+
+# --- decoding ---------------------------------------------------------------------------------------
+
+
+def message_layout(ros2: bool, frame_id_bytes: int, little: bool, length: int) -> np.dtype | None:
+    """Structured dtype (sec, nsec, f: 37 doubles at their offsets, itemsize ``length``) of an Imu
+    message whose frame_id takes ``frame_id_bytes``; None when ``length`` is too short for it.
+
+    ROS 2 (CDR): 4-byte encapsulation header, int32 sec, uint32 nanosec, uint32 string length (with its
+    NUL), the string, padding to 8 bytes counted from after the encapsulation header, the doubles.
+    ROS 1: uint32 seq, uint32 sec, uint32 nsec, uint32 length, the string (no NUL), the doubles packed.
+    """
+    end = "<" if little else ">"
+    floats_at = 4 + -(-(12 + frame_id_bytes) // 8) * 8 if ros2 else 16 + frame_id_bytes
+    if floats_at + 8 * _FLOATS > length:
+        return None
+    return np.dtype(
+        {
+            "names": ["sec", "nsec", "f"],
+            "formats": [f"{end}i4" if ros2 else f"{end}u4", f"{end}u4", (f"{end}f8", _FLOATS)],
+            "offsets": [4, 8, floats_at],
+            "itemsize": length,
+        }
+    )
+
+
+def _frame_id_keys(rows: np.ndarray, ros2: bool) -> np.ndarray:
+    """Per message (rows: n x L bytes): 2 x frame_id length + 1 if little-endian."""
+    little = rows[:, 1] == 1 if ros2 else np.ones(rows.shape[0], dtype=bool)
+    b = rows[:, 12:16].astype(np.int64)
+    le = b[:, 0] | b[:, 1] << 8 | b[:, 2] << 16 | b[:, 3] << 24
+    be = b[:, 3] | b[:, 2] << 8 | b[:, 1] << 16 | b[:, 0] << 24
+    return np.where(little, le, be) * 2 + little
+
+
+def decode_batch(messages: list[bytes], ros2: bool, reference: Callable | None = None) -> Decoded:
+    """Decode a batch of serialized Imu messages. ``reference(raw) -> (stamp_ns, 37 doubles)`` is the
+    library's deserializer (raising on a malformed message), used to confirm each layout."""
+    n = len(messages)
+    out = empty_decoded(n)
+    lengths = np.fromiter(map(len, messages), dtype=np.int64, count=n)
+    for length in np.unique(lengths).tolist():
+        where = np.flatnonzero(lengths == length)
+        rows = np.frombuffer(b"".join([messages[i] for i in where]), dtype=np.uint8).reshape(where.size, length)
+        decode_rows(rows, ros2, reference, out, where)
+    return out
+
+
+def empty_decoded(n: int) -> Decoded:
+    return Decoded(np.zeros(n, dtype=np.int64), np.full((n, _FLOATS), np.nan), np.zeros(n, dtype=bool))
+
+
+def decode_rows(rows: np.ndarray, ros2: bool, reference: Callable | None, out: Decoded, where: np.ndarray) -> None:
+    """Decode messages of one length (``rows``: n x L contiguous bytes) into ``out`` at ``where``."""
+    length = rows.shape[1]
+    if length < 16:
+        out.malformed[where] = True
+        return
+    keys = _frame_id_keys(rows, ros2)
+    records = rows.reshape(-1)
+    for key in np.unique(keys).tolist():
+        dtype = message_layout(ros2, key // 2, bool(key % 2), length)
+        mask = keys == key
+        group = where[mask]
+        if dtype is None:
+            out.malformed[group] = True
+            continue
+        view = records.view(dtype)[mask]
+        stamp = view["sec"].astype(np.int64) * 1_000_000_000 + view["nsec"].astype(np.int64)
+        if reference is not None and not _agrees(reference, rows[mask][0].tobytes(), stamp[0], view["f"][0]):
+            _decode_each(group, [row.tobytes() for row in rows[mask]], reference, out)
+            continue
+        out.stamp_ns[group] = stamp
+        out.floats[group] = view["f"]
+
+
+def _agrees(reference: Callable, raw: bytes, stamp_ns: int, floats: np.ndarray) -> bool:
+    try:
+        ref_stamp, ref_floats = reference(raw)
+    except Exception:  # noqa: BLE001 - any failure of the reference means "do not trust this layout"
+        return False
+    return ref_stamp == stamp_ns and np.array_equal(ref_floats, floats, equal_nan=True)
+
+
+def _decode_each(group: np.ndarray, messages: list[bytes], reference: Callable, out: Decoded) -> None:
+    """Messages one by one through the reference (``messages`` aligned with ``group``)."""
+    for i, raw in zip(group.tolist(), messages):
+        try:
+            out.stamp_ns[i], out.floats[i] = reference(raw)
+        except Exception:  # noqa: BLE001 - the library raises several types for a message it cannot read
+            out.malformed[i] = True
+
+
+def reference_decoder(reader) -> Callable:
+    """``raw -> (stamp_ns, 37 doubles)`` through ``rosbags``' deserializer of the open reader."""
+
+    def decode(raw: bytes) -> tuple[int, np.ndarray]:
+        msg = reader.deserialize(raw, IMU_TYPE)
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        parts = [
+            [msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w],
+            msg.orientation_covariance,
+            [msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z],
+            msg.angular_velocity_covariance,
+            [msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z],
+            msg.linear_acceleration_covariance,
+        ]
+        return stamp, np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
+
+    return decode
+
+
+# --- opening a bag and choosing the topic -------------------------------------------------------------
+
+
+def open_bag(path: Path):
+    """An open ``AnyReader`` on a ROS 1 .bag, a ROS 2 bag folder or a single .mcap/.db3 file."""
+    from rosbags.highlevel import AnyReader
+
+    if not path.exists():
+        raise IngestError(f"{path}: cannot read (no such file or folder)")
+    reader = AnyReader([path])
+    reader.open()
+    return reader
+
+
+def storage_of(path: Path, reader) -> str:
+    if not reader.is2:
+        return "ros1 bag"
+    if path.is_dir():
+        found = {p.suffix for p in path.iterdir()}
+        return "ros2 bag (mcap)" if ".mcap" in found else "ros2 bag (sqlite3)"
+    return "ros2 bag (mcap)" if path.suffix == ".mcap" else "ros2 bag (sqlite3)"
+
+
+def choose_topic(topics: dict, wanted: str | None, path: Path) -> str:
+    """The IMU topic: the configured one, else the only sensor_msgs/msg/Imu topic of the bag."""
+    listing = ", ".join(f"{name} ({info.msgtype})" for name, info in sorted(topics.items())) or "none"
+    if wanted is not None:
+        if wanted not in topics:
+            raise IngestError(f"{path}: no topic {wanted!r} (sensor's topic:); the bag has {listing}")
+        if topics[wanted].msgtype != IMU_TYPE:
+            raise IngestError(f"{path}: topic {wanted!r} is {topics[wanted].msgtype}, expected {IMU_TYPE}")
+        return wanted
+    imu = sorted(name for name, info in topics.items() if info.msgtype == IMU_TYPE)
+    if len(imu) == 1:
+        return imu[0]
+    if not imu:
+        raise IngestError(f"{path}: no {IMU_TYPE} topic; the bag has {listing}")
+    raise IngestError(f"{path}: {len(imu)} {IMU_TYPE} topics ({', '.join(imu)}): set the sensor's topic:")
+
+
+def decoded_batches(reader, topic: str, reference: Callable) -> Iterator[tuple[Decoded, np.ndarray]]:
+    """(decoded messages, receive times in ns) of the topic in the bag's order, about BATCH_MESSAGES at
+    a time: chunk by chunk with numpy for plain MCAP, else through ``rosbags``' message loop."""
+    from allanflow import mcapfast
+
+    fast = mcapfast.storages(reader, topic)
+    if fast is None:
+        connections = [c for c in reader.connections if c.topic == topic]
+        for raw, receive in message_batches(reader, connections):
+            yield decode_batch(raw, reader.is2, reference), np.asarray(receive, dtype=np.int64)
+        return
+    pending: list[tuple[Decoded, np.ndarray]] = []
+    for part, channels, chunks in fast:
+        for chunk in chunks:
+            pending.append(
+                _decode_chunk(mcapfast.chunk_messages(mcapfast.chunk_bytes(part, chunk), channels), reference)
+            )
+            if sum(p[1].size for p in pending) >= BATCH_MESSAGES:
+                yield _concat(pending)
+                pending = []
+    if pending:
+        yield _concat(pending)
+
+
+def _decode_chunk(pieces, reference: Callable) -> tuple[Decoded, np.ndarray]:
+    """One MCAP chunk's messages decoded, in log-time order (ties in file order, as rosbags yields)."""
+    pieces = list(pieces)
+    receive = np.concatenate([times for times, _ in pieces]) if pieces else np.zeros(0, dtype=np.int64)
+    out, at = empty_decoded(receive.size), 0
+    for times, messages in pieces:
+        where = np.arange(at, at + times.size)
+        if isinstance(messages, list):
+            single = decode_batch(messages, True, reference)
+            out.stamp_ns[where], out.floats[where], out.malformed[where] = (
+                single.stamp_ns,
+                single.floats,
+                single.malformed,
+            )
+        else:
+            decode_rows(messages, True, reference, out, where)
+        at += times.size
+    if receive.size > 1 and np.any(np.diff(receive) < 0):
+        order = np.argsort(receive, kind="stable")
+        out = Decoded(out.stamp_ns[order], out.floats[order], out.malformed[order])
+        receive = receive[order]
+    return out, receive
+
+
+def _concat(parts: list[tuple[Decoded, np.ndarray]]) -> tuple[Decoded, np.ndarray]:
+    decoded = Decoded(
+        *(np.concatenate([getattr(d, name) for d, _ in parts]) for name in ("stamp_ns", "floats", "malformed"))
+    )
+    return decoded, np.concatenate([r for _, r in parts])
+
+
+def message_batches(reader, connections) -> Iterator[tuple[list[bytes], list[int]]]:
+    """(serialized messages, receive times in ns) of the given connections, BATCH_MESSAGES at a time."""
+    raw: list[bytes] = []
+    receive: list[int] = []
+    messages = reader.readers[0].messages if len(reader.readers) == 1 else reader.messages  # no merge of one
+    for _, timestamp, data in messages(connections=connections):
+        raw.append(data)
+        receive.append(timestamp)
+        if len(raw) == BATCH_MESSAGES:
+            yield raw, receive
+            raw, receive = [], []
+    if raw:
+        yield raw, receive
+
+
+# --- samples and rejects --------------------------------------------------------------------------------
+
+
+@dataclass
+class _Stream:
+    """The accounting carried from batch to batch: message count, the latest usable time, the time
+    origin, whether the bag has gyro data, samples waiting to be handed on, and the events."""
+
+    time_source: str
+    n_messages: int = 0
+    latest_ns: int = _NEVER
+    origin_ns: int | None = None
+    gyro: bool | None = None
+    offset_ns: int | None = None  # usual header stamp - receive time
+    pending: list[dict] = field(default_factory=list)
+    pending_rows: int = 0
+    n_samples: int = 0
+    n_rejects: int = 0
+    first_reject: tuple[int, str, str] | None = None
+    backwards: list[int] = field(default_factory=list)
+    repeats: list[int] = field(default_factory=list)
+    steps: list[tuple[float, int]] = field(default_factory=list)
+    t_last: float | None = None
+
+
+MALFORMED, ACCEL_NO_DATA, GYRO_NO_DATA, ACCEL_NAN, GYRO_NAN, ZERO, FAR, BACKWARDS, REPEATED = range(1, 10)
+STAMP_SLACK_NS = 5_000_000_000  # a header stamp this far off the receive clock's usual offset is not believed
+
+
+def _reasons(decoded: Decoded, time_ns: np.ndarray, receive_ns: np.ndarray, stream: _Stream) -> np.ndarray:
+    """Reason code per message (0: a sample; see reason_texts). Updates the carried time state."""
+    f = decoded.floats
+    gyro_no_data = f[:, _GYRO_COV] == NO_DATA
+    if stream.gyro is None:  # a bag whose IMU does not measure rates says so in (most of) its first batch
+        stream.gyro = bool(np.mean(gyro_no_data[~decoded.malformed]) < 0.5) if (~decoded.malformed).any() else True
+    code = np.zeros(f.shape[0], dtype=np.int8)
+    tests = {
+        MALFORMED: decoded.malformed,
+        ACCEL_NO_DATA: f[:, _ACCEL_COV] == NO_DATA,
+        GYRO_NO_DATA: gyro_no_data & stream.gyro,
+        ACCEL_NAN: ~np.isfinite(f[:, _ACCEL : _ACCEL + 3]).all(axis=1),
+        GYRO_NAN: ~np.isfinite(f[:, _GYRO : _GYRO + 3]).all(axis=1) & stream.gyro,
+        ZERO: time_ns == 0,
+    }
+    for number, failed in tests.items():
+        code[(code == 0) & failed] = number
+    if stream.time_source == "header":
+        _far_stamps(code, time_ns - receive_ns, stream)
+    usable = np.where(code == 0, time_ns, _NEVER)
+    before = np.maximum.accumulate(np.concatenate([[stream.latest_ns], usable]))[:-1]
+    code[(code == 0) & (usable < before)] = BACKWARDS
+    code[(code == 0) & (usable == before)] = REPEATED
+    stream.latest_ns = int(max(stream.latest_ns, usable.max(initial=_NEVER)))
+    return code
+
+
+def _far_stamps(code: np.ndarray, offset_ns: np.ndarray, stream: _Stream) -> None:
+    """Mark stamps far off the usual offset between the stamps and the receive clock: one stamp in the
+    far future would otherwise make every later message "backwards". The usual offset is the median of
+    the previous batch's (a clock step is followed after one batch)."""
+    ok = code == 0
+    if not ok.any():
+        return
+    if stream.offset_ns is None:
+        stream.offset_ns = int(np.median(offset_ns[ok]))
+    code[ok & (np.abs(offset_ns - stream.offset_ns) > STAMP_SLACK_NS)] = FAR
+    stream.offset_ns = int(np.median(offset_ns[ok]))
+
+
+def reason_texts(time_name: str) -> dict[int, str]:
+    """The reject reason of each code, for the time source's name (header.stamp or receive time)."""
+    return {
+        MALFORMED: "malformed Imu message",
+        ACCEL_NO_DATA: "linear_acceleration_covariance[0] = -1 (no acceleration data)",
+        GYRO_NO_DATA: "angular_velocity_covariance[0] = -1 (no angular velocity data)",
+        ACCEL_NAN: "linear_acceleration not finite",
+        GYRO_NAN: "angular_velocity not finite",
+        ZERO: f"{time_name} is zero"
+        + (" (time_source: receive uses the receive time)" if time_name == "header.stamp" else ""),
+        FAR: f"{time_name} more than {STAMP_SLACK_NS / 1e9:g} s off the receive clock (usual offset)",
+        BACKWARDS: f"{time_name} went backwards",
+        REPEATED: f"repeated {time_name}",
+    }
+
+
+def _seconds(ns: int) -> str:
+    return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
+
+
+def _feed(stream: _Stream, decoded: Decoded, receive_ns: np.ndarray, on_samples, on_rejects) -> None:
+    time_ns = decoded.stamp_ns if stream.time_source == "header" else receive_ns
+    code = _reasons(decoded, time_ns, receive_ns, stream)
+    index = stream.n_messages + 1 + np.arange(code.size)
+    stream.n_messages += code.size
+    _reject(stream, decoded, receive_ns, code, index, on_rejects)
+    kept = code == 0
+    if not kept.any():
+        return
+    if stream.origin_ns is None:
+        stream.origin_ns = int(time_ns[kept][0])
+    t = (time_ns[kept] - stream.origin_ns) / 1e9
+    steps = np.diff(t if stream.t_last is None else np.concatenate([[stream.t_last], t]))
+    if steps.size:
+        stream.steps.append((float(np.median(steps)), steps.size))
+    stream.t_last = float(t[-1])
+    columns = {"t": t} | {a: decoded.floats[kept, _ACCEL + k] for k, a in enumerate(("ax", "ay", "az"))}
+    if stream.gyro:
+        columns |= {a: decoded.floats[kept, _GYRO + k] for k, a in enumerate(("gx", "gy", "gz"))}
+    stream.pending.append(columns | {"line": index[kept]})
+    stream.pending_rows += t.size
+    stream.n_samples += t.size
+    if stream.pending_rows >= FRAME_ROWS:
+        _flush(stream, on_samples)
+
+
+def _reject(stream: _Stream, decoded: Decoded, receive_ns, code, index, on_rejects) -> None:
+    bad = np.flatnonzero(code)
+    if not bad.size:
+        return
+    texts = reason_texts("header.stamp" if stream.time_source == "header" else "receive time")
+    rows = [
+        (
+            int(index[i]),
+            texts[code[i]],
+            f"stamp {_seconds(int(decoded.stamp_ns[i]))} s, received {_seconds(int(receive_ns[i]))} s",
+        )
+        for i in bad.tolist()
+    ]
+    stream.backwards += index[bad[code[bad] == BACKWARDS]].tolist()
+    stream.repeats += index[bad[code[bad] == REPEATED]].tolist()
+    stream.n_rejects += len(rows)
+    stream.first_reject = stream.first_reject or rows[0]
+    on_rejects(rows)
+
+
+def _flush(stream: _Stream, on_samples) -> None:
+    if not stream.pending:
+        return
+    names = stream.pending[0].keys()
+    on_samples(pl.DataFrame({name: np.concatenate([part[name] for part in stream.pending]) for name in names}))
+    stream.pending, stream.pending_rows = [], 0
+
+
+def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dict:
+    """Read the sensor's IMU topic of a bag, handing samples (DataFrames of t, ax.., gx.., line) to
+    ``on_samples`` and rejects (message index, reason, text) to ``on_rejects``; returns the metadata in
+    the keys of the text formats' ingest."""
+    from rosbags.highlevel import AnyReaderError
+
+    path = Path(path)
+    time_source = sensor.get("time_source", "header")
+    try:
+        reader = open_bag(path)
+    except (AnyReaderError, OSError) as err:
+        raise IngestError(f"{path}: cannot read as a ROS bag ({' '.join(str(err).split())[:200]})") from None
+    try:
+        topic = choose_topic(reader.topics, sensor.get("topic"), path)
+        stream = _Stream(time_source)
+        try:
+            for decoded, receive in decoded_batches(reader, topic, reference_decoder(reader)):
+                _feed(stream, decoded, receive, on_samples, on_rejects)
+        except (AnyReaderError, OSError, ValueError) as err:
+            at = stream.n_messages
+            raise IngestError(
+                f"{path}: broken bag after message {at} of {topic} ({' '.join(str(err).split())[:200]})"
+            ) from None
+        _flush(stream, on_samples)
+        dialect = storage_of(path, reader)
+    finally:
+        reader.close()
+    return _meta(path, sensor, stream, topic, dialect)
+
+
+def _meta(path: Path, sensor: dict, stream: _Stream, topic: str, dialect: str) -> dict:
+    from allanflow.ingest import _weighted_median
+
+    if stream.n_samples == 0:
+        detail = (
+            f" (first reject, message {stream.first_reject[0]}: {stream.first_reject[1]})"
+            if stream.first_reject
+            else ""
+        )
+        raise IngestError(f"{path}: none of the {stream.n_messages} messages on {topic} is a usable sample{detail}")
+    rate_hz = 1.0 / _weighted_median(stream.steps) if stream.steps else None
+    return {
+        "format": "rosbag",
+        "file": str(path),
+        "dialect": dialect,
+        "encoding": "ROS 2 CDR" if dialect.startswith("ros2") else "ROS 1 serialization",
+        "topic": topic,
+        "clock": "header.stamp" if stream.time_source == "header" else "receive time",
+        "accel_unit_in": "m/s^2",
+        "rate_hz": rate_hz,
+        "rate_hz_config": sensor.get("rate_hz"),
+        "duration_s": stream.t_last or 0.0,
+        "discontinuities": {"wraps": [], "resets": [], "backwards": stream.backwards, "repeats": stream.repeats},
+        "channels": ["ax", "ay", "az"] + (["gx", "gy", "gz"] if stream.gyro else []),
+        "n_lines": stream.n_messages,
+        "n_recognised": 0,
+        "n_samples": stream.n_samples,
+        "n_rejects": stream.n_rejects,
+    }
