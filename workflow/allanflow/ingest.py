@@ -320,7 +320,7 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
     if fmt == "rosbag":  # messages, not lines: its own reader, the same samples, rejects and metadata
         from allanflow import rosbag
 
-        return rosbag.ingest_stream(path, sensor, on_samples, on_rejects)
+        return rosbag.ingest_stream(path, sensor, on_samples, lambda rows: on_rejects(rejects_frame(rows)))
     chunks = iter_chunks(path, max_line_bytes=limits["max_line_bytes"])
     data = next(chunks, b"")
     if not data or (len(data) < 1 << 20 and not data.strip()):
