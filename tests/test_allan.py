@@ -198,3 +198,74 @@ def test_noise_type_stays_in_the_model_range_on_quantized_data():
     y = np.round(rng.standard_normal(200_000) * 0.3) * 0.05  # coarse steps, as a 0.05 deg/s gyro prints
     alphas = allan_deviation(y, 100.0, taus=10)["alpha"].to_numpy()
     assert alphas.min() >= -4 and alphas.max() <= 2
+
+
+# --- hostile input: a table or a one-line ValueError, never another exception -------------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra import numpy as hnp  # noqa: E402
+
+finite_arrays = st.one_of(
+    hnp.arrays(np.float64, st.integers(0, 300), elements=st.floats(allow_nan=False, allow_infinity=False)),
+    hnp.arrays(np.float32, st.integers(0, 300), elements=st.floats(width=32, allow_nan=False, allow_infinity=False)),
+    hnp.arrays(np.int64, st.integers(0, 300)),
+    hnp.arrays(np.uint64, st.integers(0, 300)),
+    hnp.arrays(np.int8, st.integers(0, 300)),
+)
+tau_specs = st.one_of(
+    st.sampled_from(["octave", "decade", "all", "weekly"]),
+    st.integers(-3, 1200),
+    st.lists(st.integers(-2, 400), max_size=8),
+    st.lists(st.floats(allow_nan=True), max_size=4),
+    st.floats(),
+    st.booleans(),
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    y=finite_arrays,
+    rate_hz=st.one_of(st.floats(), st.integers(-5, 10**6)),
+    taus=tau_specs,
+    kind=st.sampled_from([*KINDS, "bogus"]),
+)
+def test_any_finite_input_gives_a_table_or_a_one_line_value_error(y, rate_hz, taus, kind):
+    try:
+        result = allan_deviation(y, rate_hz, taus=taus, kind=kind)
+    except ValueError as err:
+        assert "\n" not in str(err) and str(err)
+        return
+    assert result.columns == ["m", "tau_s", "dev", "dev_lo", "dev_hi", "n_terms", "alpha", "edf"]
+    assert np.all(np.isfinite(result["dev"].to_numpy())) and np.all(result["dev"].to_numpy() >= 0)
+    assert np.all(np.isfinite(result["tau_s"].to_numpy()))
+
+
+@pytest.mark.parametrize(
+    ("y", "kwargs", "message"),
+    [
+        (np.array([1.0, np.nan, 2.0, 3.0]), {}, "y must be finite: y[1]"),
+        (np.array([1.0, np.inf, 2.0, 3.0]), {}, "y must be finite"),
+        (np.ones((10, 3)), {}, "one-dimensional"),
+        (np.ones(10) + 1j, {}, "real numbers"),
+        (np.ones(10), {"taus": 10.0}, "taus"),
+        (np.ones(10), {"taus": [1.5, 2.7]}, "must be integers"),
+        (np.ones(10), {"rate_hz": float("inf")}, "rate_hz"),
+        (np.ones(10), {"rate_hz": 0.0}, "rate_hz"),
+    ],
+)
+def test_bad_input_is_a_one_line_value_error(y, kwargs, message):
+    with pytest.raises(ValueError) as err:
+        allan_deviation(y, **({"rate_hz": 1.0} | kwargs))
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_integers_keep_their_digits_and_large_values_do_not_overflow():
+    rng = np.random.default_rng(3)
+    counts = rng.integers(0, 1000, 4000)
+    near_limit = allan_deviation((2**62 + counts).astype(np.int64), 1.0)["dev"].to_numpy()
+    small = allan_deviation(counts.astype(np.float64), 1.0)["dev"].to_numpy()
+    assert np.allclose(near_limit, small, rtol=1e-12) and small[0] > 0
+    y = rng.normal(size=4000)
+    huge = allan_deviation(y * 1e200, 1.0)["dev"].to_numpy()
+    assert np.all(np.isfinite(huge)) and np.allclose(huge / 1e200, allan_deviation(y, 1.0)["dev"].to_numpy())

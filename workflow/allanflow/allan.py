@@ -9,6 +9,7 @@ the mean.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 import numpy as np
 import polars as pl
@@ -37,35 +38,86 @@ def max_averaging_factor(kind: str, n_phase: int) -> int:
     return (n_phase - 1) // 4
 
 
+MAX_POINTS_PER_DECADE = 1000
+
+
 def averaging_factors(taus: TauSpec, m_max: int) -> np.ndarray:
     """The sorted unique averaging factors m (1 <= m <= m_max) that a tau specification asks for.
 
     ``"octave"``: 1, 2, 4, ...; ``"decade"``: 1, 2, 4, 10, 20, 40, ...; ``"all"``: every m;
-    an int n: n log-spaced points per decade, rounded to unique integers; a sequence: those m.
+    an int n: n log-spaced points per decade, rounded to unique integers; a sequence: those m (integers).
+    Anything else is a ValueError naming ``taus``.
     """
+    if isinstance(taus, str):
+        if taus not in ("all", "octave", "decade"):
+            raise ValueError(f"taus: unknown spec {taus!r}, expected octave, decade, all, an int or a list")
+    elif isinstance(taus, (int, np.integer)) and not isinstance(taus, (bool, np.bool_)):
+        if not 1 <= taus <= MAX_POINTS_PER_DECADE:
+            raise ValueError(f"taus: points per decade must be 1 to {MAX_POINTS_PER_DECADE}, got {taus}")
+    else:
+        return _explicit_factors(taus, m_max)
     if m_max < 1:
         return np.zeros(0, dtype=np.int64)
-    if isinstance(taus, str):
-        if taus == "all":
-            ms = np.arange(1, m_max + 1)
-        elif taus == "octave":
-            ms = 2 ** np.arange(int(np.log2(m_max)) + 1)
-        elif taus == "decade":
-            decades = 10 ** np.arange(int(np.log10(m_max)) + 1)
-            ms = np.outer(decades, [1, 2, 4]).ravel()
-        else:
-            raise ValueError(f"taus: unknown spec {taus!r}, expected octave, decade, all, an int or a list")
-    elif isinstance(taus, (int, np.integer)) and not isinstance(taus, bool):
-        if taus < 1:
-            raise ValueError(f"taus: points per decade must be >= 1, got {taus}")
+    if taus == "all":
+        ms = np.arange(1, m_max + 1)
+    elif taus == "octave":
+        ms = 2 ** np.arange(int(np.log2(m_max)) + 1)
+    elif taus == "decade":
+        decades = 10 ** np.arange(int(np.log10(m_max)) + 1)
+        ms = np.outer(decades, [1, 2, 4]).ravel()
+    else:
         n_points = int(np.floor(np.log10(m_max) * taus)) + 1
         ms = np.unique(np.round(10 ** (np.arange(n_points) / taus)).astype(np.int64))
-    else:
-        ms = np.asarray(list(taus), dtype=np.int64)
-        if ms.size and ms.min() < 1:
-            raise ValueError("taus: averaging factors must be >= 1")
     ms = np.unique(ms.astype(np.int64))
     return ms[(ms >= 1) & (ms <= m_max)]
+
+
+def _explicit_factors(taus, m_max: int) -> np.ndarray:
+    """A sequence of averaging factors: integers >= 1 (those the record allows are kept)."""
+    if isinstance(taus, (float, np.floating, bool, np.bool_)) or not hasattr(taus, "__iter__"):
+        raise ValueError(f"taus: expected octave, decade, all, an int or a list of integers, got {taus!r}")
+    values = np.asarray(list(taus))
+    if values.ndim != 1 or values.dtype == bool or not np.issubdtype(values.dtype, np.number):
+        raise ValueError("taus: averaging factors must be a flat list of integers")
+    if np.issubdtype(values.dtype, np.complexfloating):
+        raise ValueError("taus: averaging factors must be integers, got complex numbers")
+    if not np.issubdtype(values.dtype, np.integer):
+        if not np.all(np.isfinite(values)) or np.any(values != np.round(values)):
+            raise ValueError("taus: averaging factors must be integers (got non-integer values)")
+    if values.size and values.min() < 1:
+        raise ValueError("taus: averaging factors must be >= 1")
+    ms = np.unique(np.minimum(values, np.iinfo(np.int64).max // 4).astype(np.int64))
+    return ms[ms <= max(m_max, 0)]
+
+
+def rate_data(y) -> tuple[np.ndarray, int]:
+    """Validated rate data as float64 of magnitude <= 1 with its mean (nearly) removed, and the
+    exponent of the power of two it was divided by, so that no later square overflows or underflows needlessly.
+
+    The mean is removed in the input's own precision before converting: an integer record by an exact
+    integer offset (int64 counts near 2^62 keep their digits), a long double one in long double.
+    Raises a one-line ValueError for anything but finite one-dimensional real numbers.
+    """
+    values = np.asarray(y)
+    if values.ndim != 1:
+        raise ValueError(f"y must be one-dimensional, got shape {values.shape}")
+    kind = values.dtype.kind
+    if kind not in "biuf":
+        raise ValueError(f"y must hold real numbers, got dtype {values.dtype}")
+    if kind == "f":
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise ValueError(f"y must be finite: y[{bad[0]}] is {values[bad[0]]} ({bad.size} such values)")
+        if values.dtype.itemsize > 8:
+            values = values - values.mean()
+    elif values.size:  # integers: minus their minimum, exactly (in 64-bit unsigned arithmetic)
+        wide = values.astype(np.uint64 if kind == "u" else np.int64)
+        low = wide.min()
+        values = (wide.view(np.uint64) - low.view(np.uint64)).astype(np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    peak = float(np.max(np.abs(values))) if values.size else 0.0
+    exponent = math.frexp(peak)[1] if peak > 0 else 0
+    return np.ascontiguousarray(np.ldexp(values, -exponent)), exponent
 
 
 def rate_to_phase(y: np.ndarray, tau0: float) -> np.ndarray:
@@ -131,16 +183,20 @@ def allan_deviation(
     (terms in the estimator), ``alpha`` (identified noise exponent of S_y(f) ~ f^alpha) and ``edf``
     (equivalent degrees of freedom behind the bounds).
     """
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:
         raise ValueError(f"kind: unknown {kind!r}, expected one of {', '.join(KINDS)}")
+    confidence = _real("confidence", confidence)
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    if not rate_hz > 0:
-        raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
-    y = np.ascontiguousarray(y, dtype=np.float64)
+    rate_hz = _real("rate_hz", rate_hz)
+    if not (math.isfinite(rate_hz) and rate_hz > 0 and math.isfinite(1.0 / rate_hz)):
+        raise ValueError(f"rate_hz must be a finite positive number, got {rate_hz}")
     tau0 = 1.0 / rate_hz
-    x = rate_to_phase(y, tau0)
-    if isinstance(taus, (str, int, np.integer)):
+    unit_y, exponent = rate_data(y)
+    # The deviation of rate data does not depend on tau0 (it cancels between the phase and tau), so it
+    # is computed with tau0 = 1 on data scaled to magnitude <= 1: no intermediate overflows.
+    x = rate_to_phase(unit_y, 1.0)
+    if isinstance(taus, (str, int, np.integer)) and not isinstance(taus, (bool, np.bool_)):
         ms = averaging_factors(taus, max_averaging_factor(kind, x.size))
     else:  # explicit averaging factors: every one the record can estimate
         ms = averaging_factors(taus, x.size)
@@ -148,16 +204,20 @@ def allan_deviation(
     if ms.size == 0:
         return empty_result()
     sums, counts = _sums_and_counts(x, ms, kind)
-    dev = np.sqrt(_variance(sums, counts, ms, tau0, kind))
+    with np.errstate(over="ignore"):
+        dev = np.ldexp(np.sqrt(_variance(sums, counts, ms, 1.0, kind)), exponent)
+    tau_s = ms * tau0
+    if not (np.all(np.isfinite(dev)) and np.all(np.isfinite(tau_s))):
+        raise ValueError("y: the deviation (or tau) exceeds the float64 range; rescale the data")
     estimator = KINDS[kind]
     d_max = 3 if estimator.d == 3 else 2
-    alphas = noise_ids(x, ms, tau0, d_max)
+    alphas = noise_ids(x, ms, 1.0, d_max)
     edfs = np.array([edf(estimator, int(a), int(m), x.size) for a, m in zip(alphas, ms)])
     lo, hi = chi2_bounds(dev, edfs, confidence)
     return pl.DataFrame(
         {
             "m": ms,
-            "tau_s": ms * tau0,
+            "tau_s": tau_s,
             "dev": dev,
             "dev_lo": lo,
             "dev_hi": hi,
@@ -166,6 +226,16 @@ def allan_deviation(
             "edf": edfs,
         }
     )
+
+
+def _real(name: str, value) -> float:
+    """``value`` as a float, or a one-line ValueError naming it (bools and strings are not numbers)."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
 
 
 def _term_count(ms: np.ndarray, n_phase: int, kind: str) -> np.ndarray:
