@@ -455,7 +455,8 @@ def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
     for axis in [a for a in AXES if a in samples.columns]:  # each axis is read once, for all its checks
         y = samples[axis].to_numpy()
         out += axis_checks(axis, y, t, rate_hz, sensor, policy)
-        bandwidth, filters[axis] = lowpass_check(axis, y, rate_hz, policy)
+        bandwidth, time_constant = lowpass_check(axis, y, rate_hz, policy)
+        filters[axis] = time_constant if math.isfinite(time_constant) else 0.0
         out.append(bandwidth)
         if axis in ACCEL_AXES:
             means[axis] = window_means(y, window) if t.size >= window * MIN_MOTION_WINDOWS else np.array([np.mean(y)])

@@ -393,25 +393,24 @@ def term_units(axis: str) -> dict[str, str]:
     return ACCEL_UNITS if axis.startswith("a") else GYRO_UNITS
 
 
-def fit_session(table: pl.DataFrame, seed: int = 0) -> dict:
-    """All axes of one session: ``{"axes": {axis: {term: {...}}}, "methods": {...}}`` in SI units.
+def fit_session(table: pl.DataFrame, seed: int = 0, filter_tau_s: dict[str, float] | None = None) -> dict:
+    """All axes of one session: ``{"axes": {axis: {term: {...}}}, "methods": {...}, "fit_quality": {...}}``
+    in SI units; ``filter_tau_s``: per axis the time constant (s) of a low-pass filter the checks found.
 
-    Axes measured over the same taus share one bootstrap simulation (see :func:`bootstrap_ratios`).
+    Axes measured over the same taus share one bootstrap simulation (see :func:`bootstrap_ratios`); each
+    axis is fitted over the tau range its model holds (see :func:`checked_fits`).
     """
     rows = {a: table.filter(pl.col("axis") == a).sort("tau_s") for a in table["axis"].unique(maintain_order=True)}
-    fits = {axis: point_fit(r) for axis, r in rows.items()}
-    ratios: dict[str, np.ndarray] = {}
-    for group in _same_shape(fits):
-        ratios |= dict(zip(group, bootstrap_ratios([fits[a] for a in group], N_BOOT, seed)))
+    fits, ratios, quality = checked_fits(dict(rows), seed, filter_tau_s or {})
     axes: dict[str, dict] = {}
     methods: dict[str, dict] = {"slopes": {}, "paper": {}}
     for axis, axis_rows in rows.items():
         units = term_units(axis)
-        fitted = profile_intervals(fits[axis], ratios[axis])
+        fitted = honest_terms(fits[axis], ratios[axis], quality[axis], axis_rows)
         axes[axis] = {term: {**fitted[term], "unit": units[term]} for term in TERMS}
         methods["slopes"][axis] = fit_slopes(axis_rows)
         methods["paper"][axis] = fit_paper(axis_rows)
-    return {"axes": axes, "methods": methods}
+    return {"axes": axes, "methods": methods, "fit_quality": quality}
 
 
 def _same_shape(fits: dict[str, PointFit]) -> list[list[str]]:
@@ -435,10 +434,26 @@ def run(allan_path: str, qc_path: str, settings: dict, noise_out: str, kalibr_ou
         return write_failed(settings, meta.get("reason") or "no Allan deviation to fit", noise_out, kalibr_out)
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
              "method": "ieee", "status": "ok", "axes": {}}  # fmt: skip
-    noise |= fit_session(table, seed=int(settings.get("fit", {}).get("seed", 0)))
+    noise |= fit_session(table, seed=int(settings.get("fit", {}).get("seed", 0)),
+                         filter_tau_s=qc.get("filter_time_constant_s") or {})  # fmt: skip
+    noise["warnings"] = fit_warnings(noise["fit_quality"])
+    noise["temperature"] = {axis: {k: c[k] for k in ("value", "lo", "hi", "unit")}
+                            for axis, c in ((qc.get("trim") or {}).get("temperature") or {}).get("coefficients", {}).items()}  # fmt: skip
     Path(kalibr_out).write_text(kalibr_yaml(noise, qc["rate_hz"]))
     write_json(noise_out, noise)
     return noise
+
+
+def fit_warnings(quality: dict) -> list[str]:
+    """One line per axis whose fit left out a tau range or does not describe its curve."""
+    out = []
+    for axis, q in quality.items():
+        for e in q.get("excluded", []):
+            out.append(f"{axis}: τ = {e['tau_lo_s']:.3g}-{e['tau_hi_s']:.3g} s left out of the fit: {e['reason']}")
+        if q.get("warning"):
+            out.append(f"{axis}: {q['warning']}")
+        out += [f"{axis}: {n}" for n in q.get("notes", [])]
+    return out
 
 
 def write_failed(settings: dict, reason: str, noise_out: str, kalibr_out: str) -> dict:
@@ -450,3 +465,232 @@ def write_failed(settings: dict, reason: str, noise_out: str, kalibr_out: str) -
     Path(kalibr_out).write_text(f"# no Kalibr parameters: session {settings['session']} failed: {reason}\n")
     write_json(noise_out, noise)
     return noise
+
+
+# --- where the model holds: excluded tau ranges and the goodness of fit ---------------------------
+#
+# A curve the five terms cannot describe (the short-tau hump of an output low-pass filtered inside the
+# sensor, a bump from a periodic disturbance) pulls the weighted fit away from the points it could
+# describe, and the terms of such a fit carry intervals that mean nothing. So: the weighted residual sum
+# of squares of every axis' fit is compared with the distribution the parametric bootstrap gives it
+# (the draws have the points' own chi-squared spread and their correlation across tau); a fit beyond
+# its GOF_QUANTILE percentile does not describe its curve. Its worst run of same-signed residuals is
+# then excluded (from the shortest tau on when it starts there: a filter's hump), the fit redone, and
+# the test repeated on the kept range. Taus below FILTER_TAU_FACTOR time constants of a low-pass filter
+# the checks found are excluded from the start. What remains a misfit has every term as a bound.
+
+GOF_QUANTILE = 99.0
+FILTER_TAU_FACTOR = 10.0
+MIN_FIT_POINTS = 6
+RUN_SIGMAS = 2.0  # a residual run: consecutive points of one sign this many sigmas from the model
+MAX_EXCLUSIONS = 8
+# The search's yardstick: the chi-squared expectation of independent points. Correlated AVAR points sit
+# well below it when the model holds (bootstrap medians of 0.3-0.4 per point), and a broken model's own
+# bootstrap says nothing about the range that would hold, so the search uses this fixed scale and the
+# kept range is then tested with its own bootstrap.
+SEARCH_WRSS_PER_POINT = 1.0
+
+
+def refit_wrss(fit: PointFit, ratios: np.ndarray) -> np.ndarray:
+    """Per bootstrap draw, the weighted residual sum of squares of the refitted model (the statistic's
+    distribution when the model holds)."""
+    basis, sigma = fit.basis, fit.sigma
+    out = np.empty(len(ratios))
+    for b, ratio in enumerate(ratios):
+        draw = fit.model * ratio
+        out[b] = _wrss(basis, draw, sigma, _weighted_nnls(basis, draw, sigma))
+    return out
+
+
+def goodness_of_fit(fit: PointFit, ratios: np.ndarray) -> dict:
+    """The fit's weighted residual sum of squares against its bootstrap distribution."""
+    simulated = refit_wrss(fit, ratios)
+    wrss = _wrss(fit.basis, fit.avar, fit.sigma, fit.theta)
+    threshold = float(np.percentile(simulated, GOF_QUANTILE))
+    return {
+        "wrss": wrss,
+        "threshold": threshold,
+        "median": float(np.median(simulated)),
+        "p_value": float((np.count_nonzero(simulated >= wrss) + 1) / (simulated.size + 1)),
+        "consistent": bool(wrss <= threshold),
+        "n_points": int(fit.tau.size),
+    }
+
+
+def residual_run(fit: PointFit) -> tuple[int, int]:
+    """Index range [lo, hi] of the worst run of same-signed residuals beyond RUN_SIGMAS around the worst point."""
+    r = (fit.avar - fit.model) / fit.sigma
+    j = int(np.argmax(np.abs(r)))
+    sign = np.sign(r[j])
+    lo = hi = j
+    while lo > 0 and np.sign(r[lo - 1]) == sign and abs(r[lo - 1]) > RUN_SIGMAS:
+        lo -= 1
+    while hi < r.size - 1 and np.sign(r[hi + 1]) == sign and abs(r[hi + 1]) > RUN_SIGMAS:
+        hi += 1
+    if lo > 0 and np.all(np.abs(r[:lo]) > 1.0):  # all before it is off too: a hump from the start
+        lo = 0
+    return lo, hi
+
+
+def filter_exclusion(rows: pl.DataFrame, filter_tau_s: float) -> tuple[np.ndarray, list[dict]]:
+    """Mask of the rows at or above FILTER_TAU_FACTOR time constants of the output's low-pass filter,
+    and the excluded range (none when too few points would remain)."""
+    tau = rows["tau_s"].to_numpy()
+    keep = np.ones(tau.size, dtype=bool)
+    if not (filter_tau_s and np.isfinite(filter_tau_s) and filter_tau_s > 0):
+        return keep, []
+    below = tau < FILTER_TAU_FACTOR * filter_tau_s
+    if not below.any() or np.count_nonzero(~below) < MIN_FIT_POINTS:
+        return keep, []
+    reason = (f"below {FILTER_TAU_FACTOR:g} time constants ({filter_tau_s:.3g} s) of the output's low-pass "
+              "filter, where white noise does not fall as τ^-1/2")  # fmt: skip
+    return ~below, [{"tau_lo_s": float(tau[below][0]), "tau_hi_s": float(tau[below][-1]), "reason": reason}]
+
+
+def fit_range(rows: pl.DataFrame, per_point: float) -> tuple[np.ndarray, list[dict]]:
+    """Mask of the rows the model describes and the excluded tau ranges with their reasons.
+
+    First the shortest prefix of short taus whose removal lets the rest pass; failing that, runs of
+    same-signed residuals are removed one by one (bumps). ``per_point``: the weighted residual sum of
+    squares per point a described range stays under (SEARCH_WRSS_PER_POINT)."""
+    tau = rows["tau_s"].to_numpy()
+    n = tau.size
+
+    def passes(mask: np.ndarray) -> tuple[bool, float]:
+        fit = point_fit(rows.filter(pl.Series(mask)))
+        w = _wrss(fit.basis, fit.avar, fit.sigma, fit.theta) / np.count_nonzero(mask)
+        return w <= per_point, w
+
+    keep = np.ones(n, dtype=bool)
+    scores = []
+    for k in range(1, max(1, min(n - MIN_FIT_POINTS, n // 2) + 1)):
+        keep = np.arange(n) >= k
+        ok, w = passes(keep)
+        if ok:
+            return keep, _ranges(tau, keep)
+        scores.append((w, k))
+    keep = np.ones(n, dtype=bool)
+    for _ in range(MAX_EXCLUSIONS):
+        if passes(keep)[0]:
+            break
+        kept = np.flatnonzero(keep)
+        lo, hi = residual_run(point_fit(rows[kept]))
+        drop = kept[: hi + 1] if lo == 0 else kept[lo : hi + 1]
+        if kept.size - drop.size < MIN_FIT_POINTS:
+            break
+        keep[drop] = False
+    return keep, _ranges(tau, keep)
+
+
+def _ranges(tau: np.ndarray, keep: np.ndarray) -> list[dict]:
+    """The excluded runs of ``keep`` as tau ranges with their reason."""
+    edges = np.diff(np.concatenate(([0], (~keep).astype(np.int8), [0])))
+    out = []
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        where = "short-tau range" if a == 0 else "bump"
+        out.append({"tau_lo_s": float(tau[a]), "tau_hi_s": float(tau[b - 1]),
+                    "reason": f"{where} the five-term model cannot describe: no fit of the rest follows it within "
+                              "the points' spread"})  # fmt: skip
+    return out
+
+
+def _merged(excluded: list[dict]) -> list[dict]:
+    """A filter's range and the short-tau range just above it, as one range with both reasons."""
+    out: list[dict] = []
+    for e in sorted(excluded, key=lambda e: e["tau_lo_s"]):
+        if out and out[-1]["reason"].startswith("below") and e["reason"].startswith("short-tau"):
+            out[-1] = {**out[-1], "tau_hi_s": max(out[-1]["tau_hi_s"], e["tau_hi_s"]),
+                       "reason": out[-1]["reason"] + "; above it, a " + e["reason"]}  # fmt: skip
+        else:
+            out.append(e)
+    return out
+
+
+def white_region(tau: np.ndarray, adev: np.ndarray) -> tuple[float, float] | None:
+    """The widest tau range (at least half a decade) where the curve falls as τ^-1/2 (local slope within
+    ±0.15), or None."""
+    if tau.size < 3:
+        return None
+    slope = np.diff(np.log(adev)) / np.diff(np.log(tau))
+    white = np.abs(slope + 0.5) < 0.15
+    best, start = None, None
+    for i, w in enumerate([*white, False]):
+        if w and start is None:
+            start = i
+        elif not w and start is not None:
+            if tau[i] / tau[start] >= math.sqrt(10) and (best is None or tau[i] / tau[start] > best[1] / best[0]):
+                best = (float(tau[start]), float(tau[i]))
+            start = None
+    return best
+
+
+def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[str, float]) -> tuple[dict, dict, dict]:
+    """Per axis (``rows`` is updated to the kept rows) the fit over the range its model holds, its bootstrap ratios and its fit quality
+    (excluded ranges, goodness of fit); see the section comment above."""
+    by_kind: dict[str, float] = {}  # one filter per sensor kind: its axes keep one tau set, one bootstrap
+    for axis, value in filter_tau_s.items():
+        by_kind[axis[0]] = max(by_kind.get(axis[0], 0.0), value or 0.0)
+    quality: dict[str, dict] = {}
+    for axis, r in list(rows.items()):
+        keep, excluded = filter_exclusion(r, by_kind.get(axis[0], 0.0))
+        rows[axis] = r.filter(pl.Series(keep)) if excluded else r
+        quality[axis] = {"excluded": excluded}
+    fits = {axis: point_fit(r) for axis, r in rows.items()}
+    ratios = _grouped_ratios(fits, seed)
+    redo: dict[str, pl.DataFrame] = {}
+    for axis, r in rows.items():
+        gof = quality[axis]["gof"] = goodness_of_fit(fits[axis], ratios[axis])
+        if gof["consistent"]:
+            continue
+        keep, excluded = fit_range(r, SEARCH_WRSS_PER_POINT)
+        if excluded:
+            redo[axis] = r.filter(pl.Series(keep))
+            quality[axis]["excluded"] = _merged(quality[axis]["excluded"] + excluded)
+    if redo:
+        refits = {axis: point_fit(r) for axis, r in redo.items()}
+        fits |= refits
+        ratios |= _grouped_ratios(refits, seed)
+        for axis in redo:
+            quality[axis]["gof"] = goodness_of_fit(fits[axis], ratios[axis])
+    for axis, q in quality.items():
+        q["tau_min_s"], q["tau_max_s"] = float(fits[axis].tau[0]), float(fits[axis].tau[-1])
+        q["consistent"] = q["gof"]["consistent"]
+    return fits, ratios, quality
+
+
+def _grouped_ratios(fits: dict[str, PointFit], seed: int) -> dict[str, np.ndarray]:
+    ratios: dict[str, np.ndarray] = {}
+    for group in _same_shape(fits):
+        ratios |= dict(zip(group, bootstrap_ratios([fits[a] for a in group], N_BOOT, seed)))
+    return ratios
+
+
+def honest_terms(fit: PointFit, ratios: np.ndarray, quality: dict, rows: pl.DataFrame) -> dict[str, dict]:
+    """Per term value and interval; a fit that does not describe its kept range gives every term as a
+    bound, from intervals widened by its misfit (the sigmas scaled by sqrt(WRSS / median simulated WRSS)).
+    N is never 0 on a curve with a clear τ^-1/2 region: there it is read off that region, as a bound."""
+    gof = quality["gof"]
+    if gof["consistent"]:
+        terms = profile_intervals(fit, ratios)
+    else:
+        scale = math.sqrt(max(gof["wrss"] / max(gof["median"], 1e-300), 1.0))
+        widened = PointFit(fit.tau, fit.avar, fit.edf, fit.theta, fit.sigma * scale, fit.rate_hz, fit.n_samples)
+        terms = profile_intervals(widened, ratios)
+        terms = {t: {**c, "lo": 0.0, "identifiable": False} for t, c in terms.items()}
+        lo, hi = residual_run(fit)
+        quality["misfit_tau_s"] = [float(fit.tau[lo]), float(fit.tau[hi])]
+        quality["warning"] = (
+            f"the fit does not describe the curve (weighted residuals {gof['wrss']:.3g} against a "
+            f"{GOF_QUANTILE:g}th percentile of {gof['threshold']:.3g}), worst at τ = {fit.tau[lo]:.3g}-{fit.tau[hi]:.3g} s: "
+            "every term is given as an upper bound"
+        )
+    region = white_region(rows["tau_s"].to_numpy(), rows["adev"].to_numpy())
+    if terms["N"]["value"] == 0 and region is not None:
+        inside = rows.filter(pl.col("tau_s").is_between(*region))
+        level = (inside["adev"] * inside["tau_s"].sqrt()).to_numpy()
+        terms["N"] = {"value": float(np.median(level)), "lo": 0.0, "hi": float(np.max(level)), "identifiable": False}
+        quality.setdefault("notes", []).append(
+            f"N: the fit gave 0, but the curve falls as τ^-1/2 over τ = {region[0]:.3g}-{region[1]:.3g} s; "
+            "N is read off that region and given as an upper bound"
+        )
+    return terms

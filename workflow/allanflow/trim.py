@@ -310,6 +310,7 @@ def run(samples_path: str, checks_path: str, settings: dict, trimmed_out: str, q
         "checks": entries,
         "trim": info,
         "ingest": checks.get("ingest", {}),
+        "filter_time_constant_s": {a: v for a, v in (checks.get("filter_time_constant_s") or {}).items() if v},
     }
     write_json(qc_out, qc)
     return qc
