@@ -1,30 +1,82 @@
-"""The command line: an unexpected error inside a stage becomes a failed session, not a stopped run."""
+"""The command line: bad data is a failed session, a fault or a bug fails the job loudly."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 
+
 SETTINGS = json.dumps({"session": "s", "sensor_id": "x", "sensor": {"format": "csv"}, "qc": {}, "warmup": "auto"})
+INGEST = json.dumps({"session": "s", "sensor_id": "m", "sensor": {"format": "mpu6050-serial", "rate_hz": 100.0}})
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(["allanflow", *args], capture_output=True, text=True, timeout=120)
 
 
-def test_stage_error_writes_failed_outputs_and_keeps_the_traceback_in_the_log(tmp_path):
+def test_unexpected_error_fails_the_job_with_the_traceback_and_no_output(tmp_path):
     broken = tmp_path / "samples.parquet"
     broken.write_bytes(b"not parquet")
-    result = run("checks", "--samples", str(broken), "--settings", SETTINGS, "--out", str(tmp_path / "checks.json"))
-    assert result.returncode == 0
-    assert "Traceback" in result.stderr  # the log keeps the details for whoever fixes it
-    checks = json.loads((tmp_path / "checks.json").read_text())
-    assert checks["status"] == "fail" and checks["checks"][0]["name"] == "internal_error"
+    out = tmp_path / "checks.json"
+    result = run("checks", f"--samples={broken}", f"--settings={SETTINGS}", f"--out={out}")
+    assert result.returncode == 1
+    assert "Traceback" in result.stderr and "not a problem of the input" in result.stderr
+    assert not out.exists() and not list(tmp_path.glob("*.partial"))
 
-    result = run("trim", "--samples", str(broken), "--checks", str(tmp_path / "checks.json"), "--settings", SETTINGS,
-                 "--trimmed", str(tmp_path / "trimmed.parquet"), "--qc", str(tmp_path / "qc.json"))  # fmt: skip
-    qc = json.loads((tmp_path / "qc.json").read_text())
-    assert result.returncode == 0 and qc["status"] == "fail" and "internal error in trim" in qc["reasons"][0]
+
+def test_a_full_disk_fails_the_job_and_leaves_no_partial_file(tmp_path):
+    import resource
+
+    raw = tmp_path / "raw.log"
+    raw.write_text("ax_raw,ay_raw,az_raw\n" + "".join(f"{i % 97},{i % 89},16384\n" for i in range(300_000)))
+    out = tmp_path / "out"
+    out.mkdir()
+
+    def small_disk():  # files of at most 64 KB: writes past that fail with EFBIG, as on a full disk
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 16, 1 << 16))
+
+    result = subprocess.run(
+        ["allanflow", "ingest", f"--raw={raw}", f"--settings={INGEST}", f"--samples={out}/s.parquet",
+         f"--rejects={out}/r.csv"], capture_output=True, text=True, timeout=120, preexec_fn=small_disk,
+    )  # fmt: skip
+    assert result.returncode == 1 and "File too large" in result.stderr, result.stderr[-500:]
+    assert not list(out.iterdir())  # neither a failed session nor a .partial: a rerun recomputes
+
+
+def test_bad_input_is_a_failed_session_with_its_reason(tmp_path):
+    fifo = tmp_path / "raw.log"
+    os.mkfifo(fifo)  # would block a plain open() forever
+    samples, rejects = tmp_path / "s.parquet", tmp_path / "r.csv"
+    result = run("ingest", f"--raw={fifo}", f"--settings={INGEST}", f"--samples={samples}", f"--rejects={rejects}")
+    assert result.returncode == 0, result.stderr
+    from allanflow.io import read_meta
+
+    meta = read_meta(samples)
+    assert meta["status"] == "fail" and meta["stage"] == "ingest" and "a FIFO" in meta["reason"]
+
+
+def test_values_starting_with_a_dash_are_values(tmp_path):
+    raw = tmp_path / "-h"
+    raw.write_text("ax_raw,ay_raw,az_raw\n" + "1,2,16384\n" * 20)
+    samples = tmp_path / "--csv.parquet"
+    result = run("ingest", f"--raw={raw}", f"--settings={INGEST}", f"--samples={samples}", f"--rejects={tmp_path}/r.csv")
+    assert result.returncode == 0, result.stderr
+    assert samples.is_file()
+
+
+def test_every_argument_is_documented():
+    from allanflow.cli import parser
+
+    top = parser()
+    commands = top._subparsers._group_actions[0].choices  # noqa: SLF001 - argparse has no public accessor
+    assert {"ingest", "checks", "trim", "allan", "fit", "report", "compare", "simulate", "validate"} <= set(commands)
+    for name, sub in commands.items():
+        for action in sub._actions:  # noqa: SLF001
+            assert action.help, (name, action.dest)
+        assert run(name, "--help").returncode == 0
+    version = run("--version")
+    assert version.returncode == 0 and version.stdout.startswith("allanflow ")
 
 
 def test_validate_reports_a_bad_config_in_one_line(tmp_path):

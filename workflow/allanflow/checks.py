@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from allanflow import ACCEL_AXES, AXES
+from allanflow.errors import InputError
 from allanflow.units import STANDARD_GRAVITY
 
 MIN_MOTION_WINDOWS = 5  # fewer one-minute windows than this: no motion check
@@ -372,6 +373,8 @@ def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
     t = samples["t"].to_numpy()
     sampling, gaps, nominal = sampling_checks(t, meta, sensor, policy)
     out += sampling
+    if not (math.isfinite(nominal) and nominal > 0):
+        raise InputError(f"no sampling interval: the {t.size} samples' timestamps do not advance")
     rate_hz = 1.0 / nominal
     window = max(10, int(round(60 * rate_hz)))
     means: dict[str, float] = {}

@@ -435,14 +435,25 @@ def run(allan_path: str, qc_path: str, settings: dict, noise_out: str, kalibr_ou
     if meta.get("status") != "ok" or table.height == 0:
         reason = meta.get("reason") or "no Allan deviation to fit"
         return write_failed(settings, reason, noise_out, kalibr_out, stage=meta.get("stage", "allan"))
+    flat = constant_axes(table)
+    if len(flat) == table["axis"].n_unique():
+        reason = "the Allan deviation is zero on every axis (constant output: a stuck or disconnected sensor?)"
+        return write_failed(settings, reason, noise_out, kalibr_out, stage="fit")
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
              "method": "ieee", "status": "ok", "axes": {}}  # fmt: skip
-    noise |= fit_session(table, seed=int(settings["fit"]["seed"]))
+    noise |= fit_session(table.filter(~pl.col("axis").is_in(flat)), seed=int(settings["fit"]["seed"]))
+    if flat:
+        noise["excluded_axes"] = {axis: "zero Allan deviation at some tau (constant output)" for axis in flat}
     wanted = settings["fit"]["methods"]
     noise["methods"] = {name: values for name, values in noise["methods"].items() if name in wanted}
     Path(kalibr_out).write_text(kalibr_yaml(noise, qc["rate_hz"]))
     write_json(noise_out, noise)
     return noise
+
+
+def constant_axes(table: pl.DataFrame) -> list[str]:
+    """Axes whose Allan deviation is zero at some tau: no noise model fits a constant output."""
+    return sorted(table.filter(pl.col("adev") <= 0)["axis"].unique().to_list())
 
 
 def write_failed(settings: dict, reason: str, noise_out: str, kalibr_out: str, stage: str = "fit") -> dict:

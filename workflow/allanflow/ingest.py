@@ -352,7 +352,8 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
     return assembler.finish()
 
 
-REJECT_BATCH = 1 << 16  # rejects turned into text and written at a time
+REJECT_BATCH = 1 << 16
+MIN_SAMPLES = 2  # fewer leave no sampling interval to check  # rejects turned into text and written at a time
 
 
 def _line_text(store: LineStore, index: int) -> str:
@@ -371,6 +372,8 @@ class _Assembler:
         self.rate_hz = sensor.get("rate_hz") or meta.get("rate_hz_header")
         self.host_time = MidnightUnwrap() if layout.host_time and "t" not in layout.quantities else None
         self.clock = TimeBase(1.0 if self.host_time else layout.time_unit_s, self.rate_hz)
+        if self.clock.time_unit_s is None and not self.rate_hz:
+            raise IngestError(f"{path}: no time column in the log and no rate_hz in the sensor config")
         self.accel_factor: float | None = None if meta.get("accel_unit_in") is None else 1.0
         self.lines_before = 0
         self.previous_line: bytes | None = None  # stripped text of the last sample of the previous chunk
@@ -504,6 +507,11 @@ class _Assembler:
             raise IngestError(
                 f"{path}: only {n} of {n + unparsed} data lines read as {self.meta['format']} samples "
                 f"(first reject, line {line}: {reason}); is this the sensor's format?"
+            )
+        if counts["n_samples"] < MIN_SAMPLES:
+            raise IngestError(
+                f"{path}: only {counts['n_samples']} usable sample(s) of {n} data lines ({n_rejects} rejected); "
+                f"at least {MIN_SAMPLES} are needed"
             )
         clock = self.clock.clock if self.host_time is None else "host timestamps (serial logger)"
         rate_ts = 1.0 / _weighted_median(self.steps) if self.steps else None

@@ -11,7 +11,7 @@ from __future__ import annotations
 def session_status(qc: dict, noise: dict) -> dict:
     """``{"status": pass | warn | fail, "stage": where it failed (None otherwise), "reasons": [...]}``."""
     if qc.get("status") == "fail":
-        return {"status": "fail", "stage": qc.get("stage") or "checks", "reasons": list(qc.get("reasons") or [])}
+        return {"status": "fail", "stage": qc.get("stage") or "qc", "reasons": list(qc.get("reasons") or [])}
     if noise.get("status") == "fail":
         stage = noise.get("stage") or "fit"
         return {"status": "fail", "stage": stage, "reasons": [f"{stage}: {noise.get('reason') or 'failed'}"]}

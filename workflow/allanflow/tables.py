@@ -250,6 +250,7 @@ def printable(text: str | bytes) -> str:
     return "".join(ch if ch.isprintable() else f"\\x{ord(ch):02x}" for ch in text)[:MAX_REJECT_TEXT]
 
 
+FLOAT_LIMIT = 1e300  # a printed value beyond this (or inf) is a corrupt field, and would overflow in SI
 NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 # A serial logger's host timestamp in front of the device's line: ISO 8601 or HH:MM:SS(.mmm), optionally
 # in brackets, then an arrow, bar, comma, semicolon, tab or spaces.
@@ -397,7 +398,10 @@ def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]
         token = parts[index[name]]
         if not NUMBER.match(token):
             return ("reject", f"field {name!r} is not a number", printable(text))
-        values[quantity] = float(token)
+        value = float(token)
+        if not -FLOAT_LIMIT < value < FLOAT_LIMIT:  # 1e400 parses to inf: no sensor prints that
+            return ("reject", f"field {name!r} is out of range", printable(text))
+        values[quantity] = value
     if host_t is not None:
         values["host_t"] = host_t
     return ("sample", values, full)
@@ -474,7 +478,7 @@ def parse_table(store: LineStore, first: int, layout: Layout) -> Parsed:
     if frame is None or frame.height != len(rows):  # polars saw the lines differently: trust the slow path
         return parse_lines(store, rows, layout)
     quantities = layout.quantities
-    clean = pl.all_horizontal([pl.col(q).is_finite() for q in quantities]).fill_null(False)
+    clean = pl.all_horizontal([pl.col(q).abs() < FLOAT_LIMIT for q in quantities]).fill_null(False)
     ok = frame.select(clean & pl.col("extra").is_null() & pl.col(names[n_fields - 1]).is_not_null()).to_series()
     ok = ok.to_numpy().copy()
     # polars sizes its columns on the first line, so extra fields there are dropped: count them by hand
