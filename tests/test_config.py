@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import copy
+import os
+import time
 
 import pytest
-from allanflow.config import ConfigError, session_settings, validate
+from allanflow.config import ConfigError, read_yaml, resolved, session_settings, stage_settings, validate
 
 GOOD = {
     "sensors": {"mpu": {"format": "mpu6050-serial", "accel_range_g": 2}},
@@ -35,12 +37,31 @@ def broken(path: list, value=None, delete: bool = False) -> dict:
         (broken(["sensors", "mpu", "accel_range_g"], 3), "sensors.mpu.accel_range_g"),
         (broken(["sessions", "s1", "warmup"], "soon"), "sessions.s1.warmup"),
         (broken(["sessions", "bad id!"], {"sensor": "mpu", "raw": "x"}), "may only hold"),
+        (broken(["sessions", ".."], {"sensor": "mpu", "raw": "x"}), "id '..' may only hold"),
+        (broken(["sessions", "-h"], {"sensor": "mpu", "raw": "x"}), "id '-h' may only hold"),
+        (broken(["sessions", "s2\n"], {"sensor": "mpu", "raw": "x"}), "id 's2\\n' may only hold"),
+        (broken(["sessions", "comparison"], {"sensor": "mpu", "raw": "x"}), "id 'comparison' is reserved"),
+        (broken(["sessions", "Logs"], {"sensor": "mpu", "raw": "x"}), "id 'Logs' is reserved"),
+        (broken(["sessions", 7], {"sensor": "mpu", "raw": "x"}), "sessions: key 7 must be a string"),
+        (broken(["sensors", "S1"], {"format": "beedata"}), None),
+        (broken(["sessions", "s1", "warmup"], float("nan")), "sessions.s1.warmup: nan is not a finite number"),
+        (broken(["sensors", "mpu", "rate_hz"], float("inf")), "sensors.mpu.rate_hz: inf is not a finite number"),
+        (broken(["sensors", "mpu", "gravity"], float("-inf")), "sensors.mpu.gravity: -inf is not a finite number"),
+        (broken(["sessions", "s1", "raw"], "raw"), "sessions.s1.raw: raw is a directory, expected a regular file"),
+        (broken(["sessions", "s1", "raw"], "raw/{session}.log"), "sessions.s1.raw: 'raw/{session}.log' holds braces"),
+        (broken(["sessions", "s1", "raw"], "raw/<resources>.log"), "holds braces, angle brackets"),
+        (broken(["sessions", "s1", "label"], "x" * 200_000), "sessions.s1.label: longer than 1,000 characters"),
+        (broken(["qc"], {"policy": {"gap": "fail"}}), "qc.policy: unknown name 'gap'"),
+        (broken(["fit"], {"methods": ["least-squares"]}), "fit.methods.0"),
         (broken(["allan"], {"taus": "weekly"}), "allan.taus"),
         (broken(["sensors", "csv1"], {"format": "csv"}), "sensors.csv1.columns: required for format csv"),
     ],
 )
 def test_bad_config_gives_one_line_naming_the_key(repo, monkeypatch, cfg, message):
     monkeypatch.chdir(repo)
+    if message is None:  # ids differing only in case would share a folder on some file systems
+        cfg["sensors"]["MPU"] = cfg["sensors"]["mpu"]
+        message = "ids 'mpu' and 'MPU' differ only in case"
     with pytest.raises(ConfigError) as err:
         validate(cfg)
     assert message in str(err.value)
@@ -52,3 +73,46 @@ def test_good_config_and_settings(repo, monkeypatch):
     validate(GOOD)
     settings = session_settings(GOOD, "s1")
     assert settings["warmup"] == "auto" and settings["taus"] == 10 and settings["sensor"]["format"] == "mpu6050-serial"
+
+
+def test_a_fifo_is_refused_by_name(tmp_path):
+    os.mkfifo(tmp_path / "pipe.log")
+    cfg = broken(["sessions", "s1", "raw"], "pipe.log")
+    with pytest.raises(ConfigError, match="sessions.s1.raw: pipe.log is a FIFO, expected a regular file"):
+        validate(cfg, base_dir=tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("sensors: {m: {format: csv}}\nsessions:\n  a: {sensor: m, raw: x}\n  a: {sensor: m, raw: y}\n",
+         "config.yaml:4: duplicate key 'a'"),
+        ("a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n"
+         + "".join(f"{n}: &{n} [{', '.join([f'*{p}'] * 10)}]\n" for p, n in zip("abcdefgh", "bcdefghi")),
+         "expands to more than 200,000 values"),
+        ("a: &a {x: 1}\nb: &b [*a]\nc: [*a, *b, *b]\n", None),
+        ("sessions: 1: 2: [\n", "cannot read the config"),
+    ],
+)
+def test_config_files_are_read_strictly(tmp_path, text, message):
+    path = tmp_path / "config.yaml"
+    path.write_text(text)
+    if message is None:
+        assert read_yaml(path)["c"][0] == {"x": 1}
+        return
+    started = time.perf_counter()
+    with pytest.raises(ConfigError) as err:
+        read_yaml(path)
+    assert message in str(err.value) and "\n" not in str(err.value)
+    assert time.perf_counter() - started < 5  # an alias bomb is refused without being expanded
+
+
+def test_defaults_come_from_the_schema_and_each_stage_gets_its_slice(repo, monkeypatch):
+    monkeypatch.chdir(repo)
+    config = resolved(GOOD)
+    assert config["qc"]["min_kept_s"] == 600 and config["fit"]["seed"] == 0 and config["allan"]["kinds"] == []
+    assert config["limits"]["max_line_bytes"] == 1 << 20 and config["sessions"]["s1"]["warmup"] == "auto"
+    fit = stage_settings(config, "s1", "fit")
+    assert set(fit) == {"session", "sensor_id", "fit"}
+    assert "qc" not in stage_settings(config, "s1", "ingest") and "fit" not in stage_settings(config, "s1", "checks")
+    assert set(stage_settings(config, "s1", "allan")) == {"session", "sensor_id", "taus", "kinds"}
