@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 
-
 SETTINGS = json.dumps({"session": "s", "sensor_id": "x", "sensor": {"format": "csv"}, "qc": {}, "warmup": "auto"})
 INGEST = json.dumps({"session": "s", "sensor_id": "m", "sensor": {"format": "mpu6050-serial", "rate_hz": 100.0}})
 
@@ -60,7 +59,9 @@ def test_values_starting_with_a_dash_are_values(tmp_path):
     raw = tmp_path / "-h"
     raw.write_text("ax_raw,ay_raw,az_raw\n" + "1,2,16384\n" * 20)
     samples = tmp_path / "--csv.parquet"
-    result = run("ingest", f"--raw={raw}", f"--settings={INGEST}", f"--samples={samples}", f"--rejects={tmp_path}/r.csv")
+    result = run(
+        "ingest", f"--raw={raw}", f"--settings={INGEST}", f"--samples={samples}", f"--rejects={tmp_path}/r.csv"
+    )
     assert result.returncode == 0, result.stderr
     assert samples.is_file()
 

@@ -85,11 +85,15 @@ def test_a_fifo_is_refused_by_name(tmp_path):
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("sensors: {m: {format: csv}}\nsessions:\n  a: {sensor: m, raw: x}\n  a: {sensor: m, raw: y}\n",
-         "config.yaml:4: duplicate key 'a'"),
-        ("a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n"
-         + "".join(f"{n}: &{n} [{', '.join([f'*{p}'] * 10)}]\n" for p, n in zip("abcdefgh", "bcdefghi")),
-         "expands to more than 200,000 values"),
+        (
+            "sensors: {m: {format: csv}}\nsessions:\n  a: {sensor: m, raw: x}\n  a: {sensor: m, raw: y}\n",
+            "config.yaml:4: duplicate key 'a'",
+        ),
+        (
+            "a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n"
+            + "".join(f"{n}: &{n} [{', '.join([f'*{p}'] * 10)}]\n" for p, n in zip("abcdefgh", "bcdefghi")),
+            "expands to more than 200,000 values",
+        ),
         ("a: &a {x: 1}\nb: &b [*a]\nc: [*a, *b, *b]\n", None),
         ("sessions: 1: 2: [\n", "cannot read the config"),
     ],

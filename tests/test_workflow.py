@@ -84,8 +84,8 @@ def test_bad_config_stops_before_any_job_with_one_line(built, tmp_path):
     (root / "config.yaml").write_text(yaml.safe_dump(config))
     result = snakemake(root, "-n")
     assert result.returncode != 0
-    output = result.stdout + result.stderr
-    assert output.strip() == "config: sessions.m1.raw: file not found: raw/nowhere.log"
+    output = [line for line in (result.stdout + result.stderr).splitlines() if not line.startswith("Using ")]
+    assert output == ["config: sessions.m1.raw: file not found: raw/nowhere.log"]  # beside the profile's note
 
 
 def test_outputs_are_byte_identical_across_runs(built, tmp_path, repo):

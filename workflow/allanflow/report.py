@@ -20,6 +20,7 @@ from allanflow.simulate import TERMS
 from allanflow.status import session_status
 from allanflow.units import GYRO_DISPLAY_UNITS, STUDY_UNITS, datasheet_units
 
+
 def environment() -> jinja2.Environment:
     """Templates from the installed package (importlib.resources), autoescaped."""
     env = jinja2.Environment(

@@ -68,9 +68,7 @@ def open_raw(path: str | Path):
     return stream
 
 
-def iter_chunks(
-    path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None
-) -> Iterator[bytes]:
+def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None) -> Iterator[bytes]:
     """The file's text in pieces of at most about ``chunk_bytes`` and CHUNK_LINES lines that each end at
     a line end, so memory stays bounded whatever the file holds.
 

@@ -31,7 +31,9 @@ def settings_for(stage):
     a change reruns exactly the stages that read it (Snakemake compares params)."""
 
     def settings(wildcards):
-        return json.dumps(stage_settings(CONFIG, wildcards.session, stage), sort_keys=True)
+        return json.dumps(
+            stage_settings(CONFIG, wildcards.session, stage), sort_keys=True
+        )
 
     return settings
 
@@ -50,7 +52,8 @@ def session_files(name):
 
 def comparison_inputs():
     """What the comparison reads, per session: its files and its label (written to a file by the
-    compare_inputs rule, so the comparison's command line stays short for any number of sessions)."""
+    compare_inputs rule, so the comparison's command line stays short for any number of sessions).
+    """
     return [
         {
             "session": s,
@@ -65,7 +68,11 @@ def comparison_inputs():
 
 def get_final_output():
     extra_kinds = [f for kind in KINDS for f in session_files(f"allan_{kind}.parquet")]
-    return session_files("report.html") + extra_kinds + [
-        "results/comparison/report.html",
-        "results/comparison/noise_table.csv",
-    ]
+    return (
+        session_files("report.html")
+        + extra_kinds
+        + [
+            "results/comparison/report.html",
+            "results/comparison/noise_table.csv",
+        ]
+    )
