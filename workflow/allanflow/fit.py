@@ -434,9 +434,16 @@ def run(allan_path: str, qc_path: str, settings: dict, noise_out: str, kalibr_ou
     if meta.get("status") != "ok" or table.height == 0:
         reason = meta.get("reason") or "no Allan deviation to fit"
         return write_failed(settings, reason, noise_out, kalibr_out, stage=meta.get("stage", "allan"))
+    flat = constant_axes(table)
+    if len(flat) == table["axis"].n_unique():
+        reason = "the Allan deviation is zero on every axis (constant output: a stuck or disconnected sensor?)"
+        return write_failed(settings, reason, noise_out, kalibr_out, stage="fit")
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
              "method": "ieee", "status": "ok", "axes": {}}  # fmt: skip
-    noise |= fit_session(table, seed=int(settings["fit"]["seed"]), filter_tau_s=qc.get("filter_time_constant_s") or {})
+    noise |= fit_session(table.filter(~pl.col("axis").is_in(flat)), seed=int(settings["fit"]["seed"]),
+                         filter_tau_s=qc.get("filter_time_constant_s") or {})  # fmt: skip
+    if flat:
+        noise["excluded_axes"] = {axis: "zero Allan deviation at some tau (constant output)" for axis in flat}
     wanted = settings["fit"]["methods"]
     noise["methods"] = {name: values for name, values in noise["methods"].items() if name in wanted}
     noise["warnings"] = fit_warnings(noise["fit_quality"])
@@ -457,6 +464,9 @@ def fit_warnings(quality: dict) -> list[str]:
             out.append(f"{axis}: {q['warning']}")
         out += [f"{axis}: {n}" for n in q.get("notes", [])]
     return out
+def constant_axes(table: pl.DataFrame) -> list[str]:
+    """Axes whose Allan deviation is zero at some tau: no noise model fits a constant output."""
+    return sorted(table.filter(pl.col("adev") <= 0)["axis"].unique().to_list())
 
 
 def write_failed(settings: dict, reason: str, noise_out: str, kalibr_out: str, stage: str = "fit") -> dict:
