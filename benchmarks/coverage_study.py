@@ -18,7 +18,7 @@ import time
 import numpy as np
 from allanflow import study
 from allanflow.allan import allan_deviation
-from allanflow.fit import N_BOOT, fit_ieee
+from allanflow.fit import N_BOOT, bootstrap_ratios, point_fit, profile_intervals
 from allanflow.simulate import TERMS, NoiseTerms, noise_series
 
 N_SAMPLES = int(round(study.RECORD_S / study.SAMPLE_INTERVAL_S))
@@ -31,20 +31,30 @@ def covered(fitted: dict, truth: float) -> bool:
     return fitted["lo"] <= truth <= fitted["hi"]
 
 
-def run_row(sensor: str, axis: str, trials: int, boot: int) -> dict[str, dict]:
-    """Per term: hits, identifiable count and estimate/truth ratios over the trials of one row."""
-    truth = NoiseTerms(**study.table2_si(sensor)[study.AXES[axis]])
+def run_rows(rows: list[tuple[str, str]], trials: int, boot: int) -> dict[tuple[str, str], dict[str, dict]]:
+    """Per row and term: hits, identifiable count and estimate/truth ratios over the trials.
+
+    Each trial's rows are fitted together as the axes of one session are (fit.fit_session): one bootstrap
+    simulation serves them all, and each row still gets exactly the intervals it gets alone
+    (tests/test_fit.py); every row's record has its own seed.
+    """
     rate = 1.0 / study.SAMPLE_INTERVAL_S
-    out = {t: {"hits": 0, "identified": 0, "ratios": []} for t in TERMS}
+    truths = {r: NoiseTerms(**study.table2_si(r[0])[study.AXES[r[1]]]) for r in rows}
+    out = {r: {t: {"hits": 0, "identified": 0, "ratios": []} for t in TERMS} for r in rows}
     for trial in range(trials):
-        y = noise_series(N_SAMPLES, rate, truth, np.random.default_rng(20_000 + trial))
-        table = allan_deviation(y, rate, taus=10).rename({"dev": "adev", "dev_lo": "adev_lo", "dev_hi": "adev_hi"})
-        fitted = fit_ieee(table, seed=trial, n_boot=boot)
-        for term in TERMS:
-            value = getattr(truth, term)
-            out[term]["hits"] += covered(fitted[term], value)
-            out[term]["identified"] += fitted[term]["identifiable"]
-            out[term]["ratios"].append(fitted[term]["value"] / value)
+        tables = []
+        for k, r in enumerate(rows):
+            y = noise_series(N_SAMPLES, rate, truths[r], np.random.default_rng([20_000 + trial, k]))
+            table = allan_deviation(y, rate, taus=10)
+            tables.append(table.rename({"dev": "adev", "dev_lo": "adev_lo", "dev_hi": "adev_hi"}))
+        fits = [point_fit(t) for t in tables]
+        fitted = [profile_intervals(f, ratio) for f, ratio in zip(fits, bootstrap_ratios(fits, boot, trial))]
+        for r, result in zip(rows, fitted):
+            for term in TERMS:
+                value, c = getattr(truths[r], term), result[term]
+                out[r][term]["hits"] += covered(c, value)
+                out[r][term]["identified"] += c["identifiable"]
+                out[r][term]["ratios"].append(c["value"] / value)
     return out
 
 
@@ -59,9 +69,9 @@ def main() -> None:
     total_hits = total = n_close = 0
     print(f"{args.trials} trials per row, {args.boot} bootstrap draws; cell: covered/trials (identifiable), "
           "estimate/truth median [16-84 %]")  # fmt: skip
-    for row in args.rows:
-        sensor, axis = row.split(":")
-        result = run_row(sensor, axis, args.trials, args.boot)
+    rows = [tuple(row.split(":")) for row in args.rows]
+    results = run_rows(rows, args.trials, args.boot)
+    for (sensor, axis), result in results.items():
         cells = []
         for term in TERMS:
             r = result[term]

@@ -120,3 +120,23 @@ def test_snakemake_report_builds(built, tmp_path):
     )
     assert result.returncode == 0, result.stderr[-2000:]
     assert (tmp_path / "report.html").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_demo_reproduces_the_studys_ranking(repo, tmp_path):
+    """The bundled demo is the study's experiment: its comparison says the A302EX is noisier in N on X
+    and Y, as the study does, with Table 2's values printed beside this run's."""
+    root = tmp_path / "demo"
+    root.mkdir()
+    for name in ("Snakefile", "config.yaml"):
+        shutil.copy(repo / name, root / name)
+    for name in ("workflow", "raw"):
+        shutil.copytree(repo / name, root / name, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    result = snakemake(root)
+    assert result.returncode == 0, result.stderr[-3000:]
+    html = (root / "results" / "comparison" / "report.html").read_text()
+    assert "The study&#39;s Table 2, replayed" in html or "The study's Table 2, replayed" in html
+    assert "N on X: <b>reproduced</b>" in html and "N on Y: <b>reproduced</b>" in html
+    assert ">2.11<" in html and ">0.142<" in html  # Table 2's printed N of the A302EX and MPU6050 on X
+    session = (root / "results" / "mpu6050_a" / "report.html").read_text()
+    assert "Beside the study" in session and ">0.142<" in session

@@ -78,7 +78,9 @@ def cmd_simulate(a) -> None:
             print(path)
         return
     if a.profile not in simulate.PROFILES:
-        raise SystemExit(f"allanflow simulate: --profile: unknown {a.profile!r} (known: {', '.join(simulate.PROFILES)})")
+        raise SystemExit(
+            f"allanflow simulate: --profile: unknown {a.profile!r} (known: {', '.join(simulate.PROFILES)})"
+        )
     profile = simulate.PROFILES[a.profile]
     session = simulate.simulate_session(profile, a.duration_s, a.rate_hz, a.seed)
     writers = {

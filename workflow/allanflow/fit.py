@@ -244,6 +244,9 @@ def profile_intervals(fit: PointFit, ratios: np.ndarray) -> dict[str, dict]:
     times one row of ``ratios``, see :func:`bootstrap_ratios`) sets the threshold that the real data's
     profile must stay under. Profiling refits the other four terms, so a trade-off between terms widens
     the interval as it should.
+
+    A bound is then re-tested in the world at that bound (a Neyman construction): see
+    :func:`_retested_bound`.
     """
     basis, theta, sigma, model = fit.basis, fit.theta, fit.sigma, fit.model
     excess = np.empty((len(ratios), len(TERMS)))
@@ -259,6 +262,9 @@ def profile_intervals(fit: PointFit, ratios: np.ndarray) -> dict[str, dict]:
         identifiable = term in dominant
         lo = _profile_bound(basis, fit.avar, sigma, j, theta, best, thresholds[j], upward=False)
         hi = _profile_bound(basis, fit.avar, sigma, j, theta, best, thresholds[j], upward=True)
+        hi = _retested_bound(fit, ratios, j, best, thresholds[j], hi, upward=True)
+        if identifiable and lo > 0:
+            lo = _retested_bound(fit, ratios, j, best, thresholds[j], lo, upward=False)
         value = math.sqrt(theta[j])
         out[term] = {
             "value": value,
@@ -267,6 +273,80 @@ def profile_intervals(fit: PointFit, ratios: np.ndarray) -> dict[str, dict]:
             "identifiable": identifiable,
         }
     return out
+
+
+RETEST_ROUNDS = 3
+
+
+def _retested_bound(fit: PointFit, ratios: np.ndarray, j: int, best: float, threshold: float, bound: float,
+                    upward: bool) -> float:  # fmt: skip
+    """A profile bound of term j (squared coefficient) re-tested in the world at that bound.
+
+    The first threshold comes from draws around the fitted model. Where the bound lies far from the fit
+    (a term traded against its neighbours, such as K against B and R in a short record, or a term fitted
+    at zero), draws around the bound judge it: simulated there, refitted as the data are (their own
+    model weights), their profile excess at the bound's value is larger than around the fit, because a
+    refit that lets a neighbour take the term's share, as the data's fit did, puts small weights where
+    the term would show. The threshold only grows (the interval only widens) and is re-tested at the
+    widened bound, for RETEST_ROUNDS rounds at most.
+    """
+    for _ in range(RETEST_ROUNDS):
+        world = _profile_theta(fit.basis, fit.avar, fit.sigma, j, bound)
+        retested = _threshold_at(fit, ratios, j, world)
+        if retested <= 1.02 * threshold:
+            break
+        threshold = retested
+        bound = _profile_bound(fit.basis, fit.avar, fit.sigma, j, fit.theta, best, threshold, upward)
+    return bound
+
+
+def _threshold_at(fit: PointFit, ratios: np.ndarray, j: int, world: np.ndarray) -> float:
+    """95th percentile of the profile excess at term j's value ``world[j]`` over draws simulated at
+    ``world`` (squared coefficients) and each analysed as the data are."""
+    basis = fit.basis
+    draws = (basis @ world) * ratios  # (n_boot, n_tau)
+    rel = np.sqrt(2.0 / fit.edf)
+    sigma = draws * rel
+    theta = _nnls_weighted_batch(basis, draws, sigma)
+    for _ in range(IRLS_ROUNDS):
+        model = theta @ basis.T
+        sigma = np.where(model > 0, model, draws) * rel
+        theta = _nnls_weighted_batch(basis, draws, sigma)
+    best = np.sum(((theta @ basis.T - draws) / sigma) ** 2, axis=1)
+    others = [i for i in range(basis.shape[1]) if i != j]
+    held = draws - basis[:, j] * world[j]
+    rest = _nnls_weighted_batch(basis[:, others], held, sigma)
+    profile = np.sum(((rest @ basis[:, others].T - held) / sigma) ** 2, axis=1)
+    return float(np.percentile(profile - best, 100 * CONFIDENCE))
+
+
+def _nnls_weighted_batch(basis: np.ndarray, b: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Many weighted non-negative least-squares problems over one basis (n, p), each row of ``b`` and
+    ``sigma`` (B, n) one problem; returns x (B, p). Exact for few columns: every face of the orthant is
+    solved from the normal equations of the column-scaled problem and the lowest feasible face kept (the
+    optimum is the unconstrained minimiser on its own face, and no feasible point is lower)."""
+    a = basis[None, :, :] / sigma[:, :, None]
+    w = b / sigma
+    scale = np.linalg.norm(a, axis=1)  # (B, p)
+    scale[scale == 0] = 1.0
+    a = a / scale[:, None, :]
+    gram = np.matmul(a.transpose(0, 2, 1), a)
+    rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
+    n_batch, p = rhs.shape
+    x_best, f_best = np.zeros((n_batch, p)), np.zeros(n_batch)  # x = 0: objective x'Gx - 2 rhs'x = 0
+    for mask in range(1, 2**p):
+        face = [i for i in range(p) if mask >> i & 1]
+        g, c = gram[:, face][:, :, face], rhs[:, face, None]
+        try:
+            x = np.linalg.solve(g, c)[:, :, 0]
+        except np.linalg.LinAlgError:  # a face whose columns are dependent in some problem
+            x = np.matmul(np.linalg.pinv(g), c)[:, :, 0]
+        f = -np.sum(c[:, :, 0] * x, axis=1)  # at the face's minimiser x'Gx = rhs'x
+        better = np.all(x > 0, axis=1) & (f < f_best)
+        x_best[better] = 0.0
+        x_best[np.ix_(better, face)] = x[better]
+        f_best[better] = f[better]
+    return x_best / scale
 
 
 PAPER_POWERS = (-1.0, -0.5, 0.0, 0.5, 1.0)

@@ -168,7 +168,9 @@ def bias_part(conclusion: study.Conclusion, sessions: list[dict]) -> dict:
     detail = "; ".join(f"{s}: " + ", ".join(f"{e:.3g}" for e in v) + " m/s²" for s, v in errors.items() if v)
     if not worse or not better:
         return {"what": "gravity magnitude error", "outcome": "not resolved", "detail": detail or "no gravity check"}
-    outcome = "reproduced" if min(worse) > max(better) else "contradicted" if max(worse) < min(better) else "not resolved"
+    outcome = (
+        "reproduced" if min(worse) > max(better) else "contradicted" if max(worse) < min(better) else "not resolved"
+    )
     return {"what": "|mean acceleration| − g per session", "outcome": outcome, "detail": detail}
 
 
