@@ -13,6 +13,7 @@ N within 10 % of the planted value.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
@@ -49,6 +50,7 @@ def run_rows(rows: list[tuple[str, str]], trials: int, boot: int) -> dict[tuple[
             tables.append(table.rename({"dev": "adev", "dev_lo": "adev_lo", "dev_hi": "adev_hi"}))
         fits = [point_fit(t) for t in tables]
         fitted = [profile_intervals(f, ratio) for f, ratio in zip(fits, bootstrap_ratios(fits, boot, trial))]
+        print(f"trial {trial + 1}/{trials}", file=sys.stderr, flush=True)
         for r, result in zip(rows, fitted):
             for term in TERMS:
                 value, c = getattr(truths[r], term), result[term]

@@ -168,3 +168,12 @@ def test_replay_sections_render_with_escaped_text():
     html = render(sessions, noise_table(noises), curves, section)
     assert "The study's Table 2, replayed" in html and "&lt;b&gt;x&lt;/b&gt;" in html
     assert html.count('badge pass">inside') == 30 and "Errata" in html and "Fig. 2" in html
+
+
+def test_the_studys_method_explains_only_a_value_it_lands_near():
+    fit = {"value": 2.0, "lo": 1.9, "hi": 2.1, "identifiable": True}
+    assert "procedure on this data gives 1.1" in replay.explain("N", 1.0, fit, paper=1.1)
+    assert replay.explain("N", 1.0, fit, paper=1.8) is None  # nearer this run's interval than the print
+    assert replay.explain("N", 1.0, fit, paper=2.0) is None
+    bound = {"value": 0.1, "lo": 0.0, "hi": 0.5, "identifiable": False}
+    assert "would dominate" in replay.explain("B", 1.0, bound, paper=None)

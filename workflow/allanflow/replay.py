@@ -9,6 +9,7 @@ where the printed value lies outside that interval, with the reason where the er
 
 from __future__ import annotations
 
+import math
 import statistics
 
 from allanflow import study
@@ -41,12 +42,21 @@ def explain(term: str, printed: float, fit: dict, paper: float | None) -> str | 
         return (f"the data match the printed {term} read at face value ({face_value:.3g} as the study prints): "
                 f"{erratum.effect}")  # fmt: skip
     side = "above" if printed > fit["hi"] else "below"
-    if paper is not None and ((paper > fit["hi"]) if side == "above" else (paper < fit["lo"])):
+    edge = fit["hi"] if side == "above" else fit["lo"]
+    if paper is not None and _method_explains(printed, paper, edge, side):
         return (f"the study's procedure on this data gives {paper:.3g}, also {side} the interval: its unweighted "
                 "least squares on the deviation, not the sensor, makes the difference")  # fmt: skip
     if not fit["identifiable"] and side == "above":
         return "a term this large would dominate part of this record's curve, and it does not"
     return None
+
+
+def _method_explains(printed: float, paper: float, edge: float, side: str) -> bool:
+    """The study's procedure on this data lands outside the interval on the printed value's side and
+    nearer the printed value (in ratio) than the interval's edge: its method, not the data, departs."""
+    if not (paper > edge if side == "above" else paper < edge) or paper <= 0 or printed <= 0 or edge <= 0:
+        return False
+    return abs(math.log(paper / printed)) < abs(math.log(paper / edge))
 
 
 def row(sensor: str, axis: str, term: str, fitted: dict, paper: float | None) -> dict:
