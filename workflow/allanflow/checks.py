@@ -300,7 +300,10 @@ def window_means(y: np.ndarray, window: int) -> np.ndarray:
     n_win = y.size // window
     return np.concatenate(
         [np.zeros(0)]
-        + [y[lo * window : min(n_win, lo + 4096) * window].reshape(-1, window).mean(axis=1) for lo in range(0, n_win, 4096)]
+        + [
+            y[lo * window : min(n_win, lo + 4096) * window].reshape(-1, window).mean(axis=1)
+            for lo in range(0, n_win, 4096)
+        ]
     )
 
 
@@ -474,7 +477,9 @@ def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
     windows = {
         "window": window,
         "moving": sorted(moving),
-        "accel_means": np.column_stack(list(means.values())).tolist() if len(means) == 3 and means["ax"].size > 1 else [],
+        "accel_means": np.column_stack(list(means.values())).tolist()
+        if len(means) == 3 and means["ax"].size > 1
+        else [],
     }
     return {"status": worst(c["status"] for c in out), "checks": out, "segments": segs, "nominal_dt_s": nominal,
             "windows": windows, "filter_time_constant_s": filters, "reorient_deg": policy.reorient_deg,

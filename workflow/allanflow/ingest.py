@@ -34,6 +34,7 @@ from allanflow.tables import (
     parse_table,
     printable,
 )
+from allanflow.timing import BurstRetimer
 from allanflow.units import (
     MPU6050_ACCEL_LSB_PER_G,
     MPU6050_GYRO_LSB_PER_DPS,
@@ -349,6 +350,7 @@ class _Assembler:
         self.on_samples, self.on_rejects = on_samples, on_rejects
         self.rate_hz = sensor.get("rate_hz") or meta.get("rate_hz_header")
         self.host_time = MidnightUnwrap() if layout.host_time and "t" not in layout.quantities else None
+        self.bursts = BurstRetimer()  # host stamps shared by a USB burst of lines: each line keeps its sample
         self.clock = TimeBase(1.0 if self.host_time else layout.time_unit_s, self.rate_hz)
         self.accel_factor: float | None = None if meta.get("accel_unit_in") is None else 1.0
         self.lines_before = 0
@@ -371,7 +373,7 @@ class _Assembler:
         reset_after = [int(np.searchsorted(kept, r)) - 1 for r in parsed.resets]
         raw_t = parsed.cols.get("t")
         if self.host_time is not None:  # no device clock: the host's stamps are the time base
-            raw_t = self.host_time(parsed.cols["host_t"])
+            raw_t = self.bursts(self.host_time(np.asarray(parsed.cols["host_t"], dtype=np.float64)))
         t, keep, events = self.clock.feed(raw_t, kept.size, reset_after)
         rejects += [(int(kept[i]), "time went backwards", _line_text(store, int(kept[i]) - 1))
                     for i in events["backwards"]]  # fmt: skip
@@ -458,6 +460,12 @@ class _Assembler:
                 f"(first reject, line {line}: {reason}); is this the sensor's format?"
             )
         clock = self.clock.clock if self.host_time is None else "host timestamps (serial logger)"
+        if self.bursts.rate_hz:
+            clock = f"host timestamps in USB bursts: every line timed from the bursts' mean rate {self.bursts.rate_hz:.6g} Hz"
+            self.meta.setdefault("warnings", []).append(
+                f"{self.bursts.n_retimed} lines arrived in bursts sharing host timestamps; each is a sample, "
+                f"spaced by the mean rate of the bursts ({self.bursts.rate_hz:.6g} Hz)"
+            )
         rate_ts = 1.0 / _weighted_median(self.steps) if self.steps else None
         return (
             self.meta

@@ -19,6 +19,8 @@ MIN_BLOCKS = 10
 TARGET_BLOCKS = 200
 MIN_BLOCK_S = 10.0
 RAMP_WINDOW_SHARE = 0.1  # the ramp is the steepest slope over a tenth of the stretch (at least 10 min)
+MIN_SPAN_C = 0.2  # block means spanning less than this say nothing about a coefficient
+JACKKNIFE_GROUPS = 10
 UNITS = {"a": "m/s^2/degC", "g": "rad/s/degC"}
 
 
@@ -77,19 +79,39 @@ def temperature_check(info: dict, qc: dict, check) -> dict:
     return check("temperature", status, span, detail)
 
 
+def _slope(x: np.ndarray, y: np.ndarray) -> float:
+    xc = x - x.mean()
+    return float(np.dot(xc, y - y.mean()) / np.dot(xc, xc))
+
+
 def bias_coefficient(temp_means: np.ndarray, axis_means: np.ndarray, confidence: float = 0.95) -> dict | None:
-    """Slope of the axis' block means against temperature with its interval (see module docstring)."""
+    """Slope of the axis' block means against temperature with its interval (see module docstring):
+    the wider of the ordinary interval widened by the residuals' lag-1 autocorrelation and a delete-one
+    jackknife over JACKKNIFE_GROUPS contiguous groups of blocks (which also holds the slow, long-range
+    correlated wander of flicker noise)."""
     n = temp_means.size
-    if n < MIN_BLOCKS or float(np.ptp(temp_means)) <= 0:
+    if n < MIN_BLOCKS or float(np.ptp(temp_means)) < MIN_SPAN_C:
         return None
+    slope = _slope(temp_means, axis_means)
     x = temp_means - temp_means.mean()
-    slope = float(np.dot(x, axis_means - axis_means.mean()) / np.dot(x, x))
     resid = axis_means - axis_means.mean() - slope * x
-    rho = float(np.dot(resid[1:], resid[:-1]) / np.dot(resid, resid)) if np.dot(resid, resid) > 0 else 0.0
-    rho = min(max(rho, 0.0), 0.99)
+    power = float(np.dot(resid, resid))
+    rho = min(max(float(np.dot(resid[1:], resid[:-1]) / power) if power > 0 else 0.0, 0.0), 0.99)
     n_eff = max(3.0, n * (1 - rho) / (1 + rho))
-    se = math.sqrt(float(np.dot(resid, resid)) / (n - 2) / float(np.dot(x, x))) * math.sqrt(n / n_eff)
-    half = float(special.stdtrit(n_eff - 2, 0.5 + confidence / 2)) * se
+    se_ols = math.sqrt(power / (n - 2) / float(np.dot(x, x))) * math.sqrt(n / n_eff)
+    groups = np.array_split(np.arange(n), JACKKNIFE_GROUPS)
+    partial = []
+    for g in groups:
+        mask = np.ones(n, dtype=bool)
+        mask[g] = False
+        if np.ptp(temp_means[mask]) > 0:
+            partial.append(_slope(temp_means[mask], axis_means[mask]))
+    k = len(partial)
+    se_jack = (
+        math.sqrt((k - 1) / k * float(np.sum((np.asarray(partial) - np.mean(partial)) ** 2))) if k > 2 else math.inf
+    )
+    quantile = 0.5 + confidence / 2
+    half = max(float(special.stdtrit(n_eff - 2, quantile)) * se_ols, float(special.stdtrit(k - 1, quantile)) * se_jack)
     return {"value": slope, "lo": slope - half, "hi": slope + half, "n_blocks": int(n), "lag1": rho}
 
 

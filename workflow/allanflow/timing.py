@@ -102,8 +102,8 @@ class BurstRetimer:
     """Times for the lines of a host-stamped log whose lines arrive in USB bursts (many lines share one
     host stamp, then a gap): every line is a sample, spaced by the mean rate of the bursts.
 
-    The rate is the number of lines over the host time they span in the first chunk, real gaps (a step
-    longer than ``GAP_BURSTS`` bursts) left out. A line's time runs on that grid from an anchor; the grid
+    The rate is the number of lines over the host time they span in the first chunk (each burst with the
+    step before it), real gaps (a step longer than ``GAP_BURSTS`` bursts) left out. A line's time runs on that grid from an anchor; the grid
     is anchored again at a host stamp that runs ahead of it by more than a gap, so a real gap stays one.
     Logs without bursts pass through unchanged.
     """
@@ -141,12 +141,15 @@ class BurstRetimer:
         self.active = bool(steps.size and np.mean(steps == 0) > BURST_SHARE)
         if not self.active:
             return
-        bursts = steps[steps > 0]
+        # the lines of a burst were sampled over the step before its stamp: the rate is lines per host
+        # second over the bursts after the first, each with the step that precedes it
+        stamps, sizes = np.unique(host_t, return_counts=True)
+        bursts = np.diff(stamps)
         burst_step = float(np.median(bursts)) if bursts.size else 1.0
         self.gap_s = self.GAP_BURSTS * burst_step
-        clean = steps <= self.gap_s
-        span = float(np.sum(steps[clean]))
-        self.dt = span / max(int(np.count_nonzero(clean)), 1)
+        clean = bursts <= self.gap_s
+        lines = int(np.sum(sizes[1:][clean]))
+        self.dt = float(np.sum(bursts[clean])) / lines if lines else burst_step
 
     @property
     def rate_hz(self) -> float | None:
