@@ -42,8 +42,8 @@ def meta_for(samples: pl.DataFrame, clock: str = "log timestamps") -> dict:
     return {"n_samples": samples.height, "n_rejects": 0, "discontinuities": {}, "clock": clock}
 
 
-def pipeline(samples: pl.DataFrame, sensor: dict, qc: dict | None = None, warmup="auto", seed: int = 0) -> dict:
-    """checks -> trim -> Allan (10 per decade) -> fit, in memory; returns every stage's result."""
+def pipeline(samples: pl.DataFrame, sensor: dict, qc: dict | None = None, warmup="auto", fit: bool = True) -> dict:
+    """checks -> trim -> Allan (10 per decade) -> fit (when ``fit``), in memory; returns every stage's result."""
     qc = qc or {}
     checks = run_checks(samples, meta_for(samples), sensor, Policy.from_config(qc))
     out = {"checks": checks, "by_name": {c["name"]: c for c in checks["checks"]}}
@@ -54,11 +54,13 @@ def pipeline(samples: pl.DataFrame, sensor: dict, qc: dict | None = None, warmup
     from allanflow.checks import check
 
     out["by_name"] |= {c["name"]: c for c in _trim_checks(info, checks, qc, check)}
+    if not fit:
+        return out
     rate = 1.0 / checks["nominal_dt_s"]
     table = axis_table(kept, rate, 10)
     out["allan"] = table
     filters = {a: v for a, v in checks["filter_time_constant_s"].items() if v}
-    out["noise"] = fit_session(table, seed=seed, filter_tau_s=filters)
+    out["noise"] = fit_session(table, seed=0, filter_tau_s=filters)
     return out
 
 
