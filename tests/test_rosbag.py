@@ -291,7 +291,7 @@ def test_numpy_decoding_equals_the_rosbags_deserializer(ros2, frame_ids, values,
     fast = rosbag.decode_batch(messages, ros2, reference=None)
     for k, raw in enumerate(messages):
         stamp, floats = decode(raw)
-        assert fast.stamp_ns[k] == stamp and not fast.malformed[k]
+        assert fast.stamp_ns[k] == stamp and fast.damage[k] == 0
         assert np.array_equal(fast.floats[k], floats, equal_nan=True)
 
 
@@ -371,3 +371,16 @@ def test_a_bag_session_added_by_the_cli_runs_through_the_workflow(tmp_path, repo
     qc = json.loads((root / "results" / "static_run" / "qc.json").read_text())
     assert qc["rate_hz"] == pytest.approx(5.0, rel=1e-9) and qc["warmup_s"] == 60
     assert "ros2 bag (mcap)" in (root / "results" / "static_run" / "report.html").read_text()
+
+
+def test_a_damaged_mcap_chunk_costs_only_its_damaged_messages(tmp_path):
+    n = 5000
+    times = T0_NS + np.arange(n, dtype=np.int64) * STEP_NS
+    bag = write_imu_bag(tmp_path / "d.mcap", "mcap-file", times, times, np.zeros((n, 3)) + 9.8, np.zeros((n, 3)))
+    data = bag.read_bytes()
+    middle = len(data) // 2
+    bag.write_bytes(data[:middle] + b"\x00" * 1000 + data[middle + 1000 :])  # rosbags' writer sets no checksum
+    result = ingest.ingest(bag, {"format": "rosbag"})
+    lost = [r for r in result.rejects if r[1].startswith("unreadable")]
+    assert result.meta["n_lines"] == n == result.samples.height + len(result.rejects)
+    assert 1 <= len(lost) <= 4 == 1000 // 340 + 1  # the messages the zeros overwrote, not the rest of the chunk

@@ -45,7 +45,9 @@ def storages(reader, topic: str) -> list[tuple[object, set[int], list]] | None:
 
 
 def chunk_bytes(part, chunk) -> bytes:
-    """A chunk's records, decompressed and checked as ``rosbags`` does."""
+    """A chunk's records, decompressed and checked by ``rosbags``' function; a chunk that does not
+    decompress or fails its checksum gives no records (the caller counts its messages as lost: values
+    from a damaged chunk are not believed)."""
     from rosbags.rosbag2.storage_mcap import decompress
 
     bio = part.bio
@@ -53,20 +55,33 @@ def chunk_bytes(part, chunk) -> bytes:
     crc = int.from_bytes(bio.read(4), "little")
     bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
     data = bio.read(chunk.compressed_size)
-    return decompress(data, chunk.compression, chunk.uncompressed_size, crc)
+    try:
+        return decompress(data, chunk.compression, chunk.uncompressed_size, crc)
+    except Exception:  # noqa: BLE001 - zstd, lz4 and rosbags each raise their own type for broken data
+        return b""
 
 
 def chunk_messages(raw: bytes, channels: set[int]) -> Iterator[tuple[np.ndarray, np.ndarray | list[bytes]]]:
     """The channels' messages of one chunk in file order: (log times in ns, rows of equal-length
-    messages as an n x L byte array) for a run, or (log times, [bytes, ...]) for a lone message."""
+    messages as an n x L byte array) for a run, or (log times, [bytes, ...]) for a lone message.
+
+    Past damaged bytes (an opcode MCAP does not have, a record running past the chunk) the walk goes on
+    at the next record that starts like the last message read (opcode, length and channel: 11 bytes),
+    so a damaged stretch costs the messages it holds, not the rest of the chunk."""
     view = np.frombuffer(raw, dtype=np.uint8)
-    position, size, window = 0, len(raw), 64
+    position, size, window, last_head = 0, len(raw), 64, None
     while position + 9 <= size:
         length = int.from_bytes(raw[position + 1 : position + 9], "little")
         channel = int.from_bytes(raw[position + 9 : position + 11], "little")
+        if not 0 < raw[position] < 0x10 or position + 9 + length > size:  # damaged: find the next message
+            position = raw.find(last_head, position + 1) if last_head else -1
+            if position < 0:
+                return
+            continue
         if raw[position] != _MESSAGE or length < 22 or channel not in channels:
             position += 9 + length
             continue
+        last_head = raw[position : position + 11]
         stride = 9 + length
         count = min((size - position) // stride, window)
         heads = np.lib.stride_tricks.as_strided(view[position:], shape=(count, _HEAD), strides=(stride, 1))

@@ -26,20 +26,21 @@ from allanflow.errors import IngestError
 IMU_TYPE = "sensor_msgs/msg/Imu"
 BATCH_MESSAGES = 1 << 16  # messages decoded together
 FRAME_ROWS = 1 << 20  # samples handed on together (one Parquet row group)
-TIME_SOURCES = ("header", "receive")
 _FLOATS = 37  # orientation (4), its covariance (9), angular velocity (3), covariance, acceleration, covariance
 _GYRO, _GYRO_COV, _ACCEL, _ACCEL_COV = 13, 16, 25, 28
 NO_DATA = -1.0  # covariance[0] == -1: "no estimate of this quantity" (sensor_msgs/Imu)
 _NEVER = np.iinfo(np.int64).min
+MALFORMED, LOST, ACCEL_NO_DATA, GYRO_NO_DATA, ACCEL_NAN, GYRO_NAN, ZERO, FAR, BACKWARDS, REPEATED = range(1, 11)
 
 
 @dataclass
 class Decoded:
-    """A batch of messages as arrays: header stamp (ns), the 37 doubles (n x 37), malformed flags."""
+    """A batch of messages as arrays: header stamp (ns), the 37 doubles (n x 37), and a damage code
+    (0: read; MALFORMED: not an Imu message; LOST: counted by the bag's index, absent from its data)."""
 
     stamp_ns: np.ndarray
     floats: np.ndarray
-    malformed: np.ndarray
+    damage: np.ndarray
 
 
 # --- decoding ---------------------------------------------------------------------------------------
@@ -89,15 +90,15 @@ def decode_batch(messages: list[bytes], ros2: bool, reference: Callable | None =
     return out
 
 
-def empty_decoded(n: int) -> Decoded:
-    return Decoded(np.zeros(n, dtype=np.int64), np.full((n, _FLOATS), np.nan), np.zeros(n, dtype=bool))
+def empty_decoded(n: int, damage: int = 0) -> Decoded:
+    return Decoded(np.zeros(n, dtype=np.int64), np.full((n, _FLOATS), np.nan), np.full(n, damage, dtype=np.int8))
 
 
 def decode_rows(rows: np.ndarray, ros2: bool, reference: Callable | None, out: Decoded, where: np.ndarray) -> None:
     """Decode messages of one length (``rows``: n x L contiguous bytes) into ``out`` at ``where``."""
     length = rows.shape[1]
     if length < 16:
-        out.malformed[where] = True
+        out.damage[where] = MALFORMED
         return
     keys = _frame_id_keys(rows, ros2)
     records = rows.reshape(-1)
@@ -106,7 +107,7 @@ def decode_rows(rows: np.ndarray, ros2: bool, reference: Callable | None, out: D
         mask = keys == key
         group = where[mask]
         if dtype is None:
-            out.malformed[group] = True
+            out.damage[group] = MALFORMED
             continue
         view = records.view(dtype)[mask]
         stamp = view["sec"].astype(np.int64) * 1_000_000_000 + view["nsec"].astype(np.int64)
@@ -131,7 +132,7 @@ def _decode_each(group: np.ndarray, messages: list[bytes], reference: Callable, 
         try:
             out.stamp_ns[i], out.floats[i] = reference(raw)
         except Exception:  # noqa: BLE001 - the library raises several types for a message it cannot read
-            out.malformed[i] = True
+            out.damage[i] = MALFORMED
 
 
 def reference_decoder(reader) -> Callable:
@@ -201,15 +202,20 @@ def decoded_batches(reader, topic: str, reference: Callable) -> Iterator[tuple[D
     fast = mcapfast.storages(reader, topic)
     if fast is None:
         connections = [c for c in reader.connections if c.topic == topic]
+        read = 0
         for raw, receive in message_batches(reader, connections):
+            read += len(raw)
             yield decode_batch(raw, reader.is2, reference), np.asarray(receive, dtype=np.int64)
+        missing = sum(c.msgcount for c in connections) - read
+        if missing > 0:  # where they were is unknown: they are counted after the last message read
+            yield empty_decoded(missing, LOST), np.zeros(missing, dtype=np.int64)
         return
     pending: list[tuple[Decoded, np.ndarray]] = []
     for part, channels, chunks in fast:
         for chunk in chunks:
-            pending.append(
-                _decode_chunk(mcapfast.chunk_messages(mcapfast.chunk_bytes(part, chunk), channels), reference)
-            )
+            expected = sum(chunk.channel_count.get(i, 0) for i in channels)
+            raw = mcapfast.chunk_bytes(part, chunk)
+            pending.append(_decode_chunk(mcapfast.chunk_messages(raw, channels), reference, expected))
             if sum(p[1].size for p in pending) >= BATCH_MESSAGES:
                 yield _concat(pending)
                 pending = []
@@ -217,8 +223,9 @@ def decoded_batches(reader, topic: str, reference: Callable) -> Iterator[tuple[D
         yield _concat(pending)
 
 
-def _decode_chunk(pieces, reference: Callable) -> tuple[Decoded, np.ndarray]:
-    """One MCAP chunk's messages decoded, in log-time order (ties in file order, as rosbags yields)."""
+def _decode_chunk(pieces, reference: Callable, expected: int) -> tuple[Decoded, np.ndarray]:
+    """One MCAP chunk's messages decoded, in log-time order (ties in file order, as rosbags yields);
+    fewer than the ``expected`` of the chunk's index are completed by LOST entries at its end."""
     pieces = list(pieces)
     receive = np.concatenate([times for times, _ in pieces]) if pieces else np.zeros(0, dtype=np.int64)
     out, at = empty_decoded(receive.size), 0
@@ -226,24 +233,28 @@ def _decode_chunk(pieces, reference: Callable) -> tuple[Decoded, np.ndarray]:
         where = np.arange(at, at + times.size)
         if isinstance(messages, list):
             single = decode_batch(messages, True, reference)
-            out.stamp_ns[where], out.floats[where], out.malformed[where] = (
+            out.stamp_ns[where], out.floats[where], out.damage[where] = (
                 single.stamp_ns,
                 single.floats,
-                single.malformed,
+                single.damage,
             )
         else:
             decode_rows(messages, True, reference, out, where)
         at += times.size
     if receive.size > 1 and np.any(np.diff(receive) < 0):
         order = np.argsort(receive, kind="stable")
-        out = Decoded(out.stamp_ns[order], out.floats[order], out.malformed[order])
+        out = Decoded(out.stamp_ns[order], out.floats[order], out.damage[order])
         receive = receive[order]
+    if receive.size < expected:
+        missing = expected - receive.size
+        out = _concat([(out, receive), (empty_decoded(missing, LOST), np.zeros(missing, dtype=np.int64))])
+        return out
     return out, receive
 
 
 def _concat(parts: list[tuple[Decoded, np.ndarray]]) -> tuple[Decoded, np.ndarray]:
     decoded = Decoded(
-        *(np.concatenate([getattr(d, name) for d, _ in parts]) for name in ("stamp_ns", "floats", "malformed"))
+        *(np.concatenate([getattr(d, name) for d, _ in parts]) for name in ("stamp_ns", "floats", "damage"))
     )
     return decoded, np.concatenate([r for _, r in parts])
 
@@ -288,7 +299,6 @@ class _Stream:
     t_last: float | None = None
 
 
-MALFORMED, ACCEL_NO_DATA, GYRO_NO_DATA, ACCEL_NAN, GYRO_NAN, ZERO, FAR, BACKWARDS, REPEATED = range(1, 10)
 STAMP_SLACK_NS = 5_000_000_000  # a header stamp this far off the receive clock's usual offset is not believed
 
 
@@ -297,10 +307,11 @@ def _reasons(decoded: Decoded, time_ns: np.ndarray, receive_ns: np.ndarray, stre
     f = decoded.floats
     gyro_no_data = f[:, _GYRO_COV] == NO_DATA
     if stream.gyro is None:  # a bag whose IMU does not measure rates says so in (most of) its first batch
-        stream.gyro = bool(np.mean(gyro_no_data[~decoded.malformed]) < 0.5) if (~decoded.malformed).any() else True
+        read = decoded.damage == 0
+        stream.gyro = bool(np.mean(gyro_no_data[read]) < 0.5) if read.any() else True
     code = np.zeros(f.shape[0], dtype=np.int8)
+    code[:] = decoded.damage
     tests = {
-        MALFORMED: decoded.malformed,
         ACCEL_NO_DATA: f[:, _ACCEL_COV] == NO_DATA,
         GYRO_NO_DATA: gyro_no_data & stream.gyro,
         ACCEL_NAN: ~np.isfinite(f[:, _ACCEL : _ACCEL + 3]).all(axis=1),
@@ -336,6 +347,7 @@ def reason_texts(time_name: str) -> dict[int, str]:
     """The reject reason of each code, for the time source's name (header.stamp or receive time)."""
     return {
         MALFORMED: "malformed Imu message",
+        LOST: "unreadable: counted by the bag's index, not readable from its data (damaged bag)",
         ACCEL_NO_DATA: "linear_acceleration_covariance[0] = -1 (no acceleration data)",
         GYRO_NO_DATA: "angular_velocity_covariance[0] = -1 (no angular velocity data)",
         ACCEL_NAN: "linear_acceleration not finite",
@@ -348,8 +360,13 @@ def reason_texts(time_name: str) -> dict[int, str]:
     }
 
 
-def _seconds(ns: int) -> str:
-    return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
+def _reject_text(code: int, stamp_ns: int, receive_ns: int) -> str:
+    """A reject's text column: the message's two times, exact to the nanosecond."""
+    if code == LOST:
+        return ""
+    return (
+        f"stamp {stamp_ns // 10**9}.{stamp_ns % 10**9:09d} s, received {receive_ns // 10**9}.{receive_ns % 10**9:09d} s"
+    )
 
 
 def _feed(stream: _Stream, decoded: Decoded, receive_ns: np.ndarray, on_samples, on_rejects) -> None:
@@ -384,11 +401,7 @@ def _reject(stream: _Stream, decoded: Decoded, receive_ns, code, index, on_rejec
         return
     texts = reason_texts("header.stamp" if stream.time_source == "header" else "receive time")
     rows = [
-        (
-            int(index[i]),
-            texts[code[i]],
-            f"stamp {_seconds(int(decoded.stamp_ns[i]))} s, received {_seconds(int(receive_ns[i]))} s",
-        )
+        (int(index[i]), texts[code[i]], _reject_text(code[i], int(decoded.stamp_ns[i]), int(receive_ns[i])))
         for i in bad.tolist()
     ]
     stream.backwards += index[bad[code[bad] == BACKWARDS]].tolist()
@@ -410,13 +423,12 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
     """Read the sensor's IMU topic of a bag, handing samples (DataFrames of t, ax.., gx.., line) to
     ``on_samples`` and rejects (message index, reason, text) to ``on_rejects``; returns the metadata in
     the keys of the text formats' ingest."""
-    from rosbags.highlevel import AnyReaderError
-
     path = Path(path)
+    broken = _library_errors()
     time_source = sensor.get("time_source", "header")
     try:
         reader = open_bag(path)
-    except (AnyReaderError, OSError) as err:
+    except broken as err:
         raise IngestError(f"{path}: cannot read as a ROS bag ({' '.join(str(err).split())[:200]})") from None
     try:
         topic = choose_topic(reader.topics, sensor.get("topic"), path)
@@ -424,7 +436,7 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
         try:
             for decoded, receive in decoded_batches(reader, topic, reference_decoder(reader)):
                 _feed(stream, decoded, receive, on_samples, on_rejects)
-        except (AnyReaderError, OSError, ValueError) as err:
+        except broken as err:
             at = stream.n_messages
             raise IngestError(
                 f"{path}: broken bag after message {at} of {topic} ({' '.join(str(err).split())[:200]})"
@@ -434,6 +446,16 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
     finally:
         reader.close()
     return _meta(path, sensor, stream, topic, dialect)
+
+
+def _library_errors() -> tuple[type[Exception], ...]:
+    """What rosbags and its storage libraries raise on a damaged or unreadable bag."""
+    import apsw
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Ros1Error
+    from rosbags.rosbag2 import ReaderError as Ros2Error
+
+    return (AnyReaderError, Ros1Error, Ros2Error, apsw.Error, OSError, EOFError, ValueError)
 
 
 def _meta(path: Path, sensor: dict, stream: _Stream, topic: str, dialect: str) -> dict:
