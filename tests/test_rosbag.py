@@ -383,4 +383,4 @@ def test_a_damaged_mcap_chunk_costs_only_its_damaged_messages(tmp_path):
     result = ingest.ingest(bag, {"format": "rosbag"})
     lost = [r for r in result.rejects if r[1].startswith("unreadable")]
     assert result.meta["n_lines"] == n == result.samples.height + len(result.rejects)
-    assert 1 <= len(lost) <= 4 == 1000 // 340 + 1  # the messages the zeros overwrote, not the rest of the chunk
+    assert 1 <= len(lost) <= 4  # 1000 bytes touch at most 4 messages of 345 bytes; the rest of the chunk is read
