@@ -11,7 +11,7 @@ import subprocess
 import numpy as np
 import polars as pl
 import pytest
-from allanflow import ingest, mcapfast, rosbag
+from allanflow import ingest, mcapfast, ros1fast, rosbag
 from allanflow.bagwrite import write_imu_bag
 from allanflow.config import validate
 from allanflow.errors import ConfigError, IngestError
@@ -163,12 +163,15 @@ def test_the_same_samples_as_csv_give_identical_columns(bags, tmp_path):
     assert (from_csv["line"] - 1).to_list() == list(range(1, from_bag.height + 1))  # the CSV's header is line 1
 
 
-def test_fast_mcap_path_equals_rosbags_message_loop(bags, tmp_path, monkeypatch):
-    raw, _ = bags["mcap"]
+@pytest.mark.parametrize("storage", ["ros1", "mcap"])
+def test_numpy_chunk_readers_equal_rosbags_message_loop(bags, storage, tmp_path, monkeypatch):
+    raw, _ = bags[storage]
     fast = _run(raw, tmp_path / "fast", {"format": "rosbag"})
     monkeypatch.setattr(mcapfast, "storages", lambda reader, topic: None)
+    monkeypatch.setattr(ros1fast, "open_bag", lambda path: None)
     slow = _run(raw, tmp_path / "slow", {"format": "rosbag"})
     assert fast[0].equals(slow[0]) and fast[1].equals(slow[1])
+    assert fast[2] == slow[2]
 
 
 def test_receive_time_as_the_time_source(bags, tmp_path):
@@ -373,14 +376,16 @@ def test_a_bag_session_added_by_the_cli_runs_through_the_workflow(tmp_path, repo
     assert "ros2 bag (mcap)" in (root / "results" / "static_run" / "report.html").read_text()
 
 
-def test_a_damaged_mcap_chunk_costs_only_its_damaged_messages(tmp_path):
+@pytest.mark.parametrize("storage", ["ros1", "mcap-file"])
+def test_a_damaged_chunk_costs_only_its_damaged_messages(tmp_path, storage):
     n = 5000
     times = T0_NS + np.arange(n, dtype=np.int64) * STEP_NS
-    bag = write_imu_bag(tmp_path / "d.mcap", "mcap-file", times, times, np.zeros((n, 3)) + 9.8, np.zeros((n, 3)))
+    bag = tmp_path / ("d.bag" if storage == "ros1" else "d.mcap")
+    write_imu_bag(bag, storage, times, times, np.zeros((n, 3)) + 9.8, np.zeros((n, 3)))
     data = bag.read_bytes()
     middle = len(data) // 2
-    bag.write_bytes(data[:middle] + b"\x00" * 1000 + data[middle + 1000 :])  # rosbags' writer sets no checksum
+    bag.write_bytes(data[:middle] + b"\x00" * 1000 + data[middle + 1000 :])  # rosbags' writers set no checksum
     result = ingest.ingest(bag, {"format": "rosbag"})
     lost = [r for r in result.rejects if r[1].startswith("unreadable")]
     assert result.meta["n_lines"] == n == result.samples.height + len(result.rejects)
-    assert 1 <= len(lost) <= 4  # 1000 bytes touch at most 4 messages of 345 bytes; the rest of the chunk is read
+    assert 1 <= len(lost) <= 4  # 1000 bytes touch at most 4 messages of 340 bytes; the rest of the chunk is read

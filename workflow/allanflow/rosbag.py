@@ -15,6 +15,7 @@ Memory is bounded by the batch size, whatever the bag's length.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -210,21 +211,44 @@ def decoded_batches(reader, topic: str, reference: Callable) -> Iterator[tuple[D
         if missing > 0:  # where they were is unknown: they are counted after the last message read
             yield empty_decoded(missing, LOST), np.zeros(missing, dtype=np.int64)
         return
+    chunks = (
+        (mcapfast.chunk_messages(mcapfast.chunk_bytes(part, chunk), channels),
+         sum(chunk.channel_count.get(i, 0) for i in channels))
+        for part, channels, chunks in fast
+        for chunk in chunks
+    )  # fmt: skip
+    yield from chunked_batches(chunks, reference, ros2=True)
+
+
+def ros1_batches(bag, topic: str, chunks: list, bio) -> Iterator[tuple[Decoded, np.ndarray]]:
+    """(decoded messages, receive times) of a ROS 1 bag's topic through :mod:`allanflow.ros1fast`."""
+    from allanflow import ros1fast
+
+    ids = {cid for cid, conn in bag.connections.items() if conn.topic == topic}
+    conn = bag.connections[min(ids)]
+    reference = reference_decoder(ros1fast.Reference(conn.msgdef, conn.msgtype))
+    pieces = (
+        (ros1fast.chunk_messages(ros1fast.chunk_bytes(bag, chunk, bio), ids), sum(chunk.counts.get(i, 0) for i in ids))
+        for chunk in chunks
+    )
+    yield from chunked_batches(pieces, reference, ros2=False)
+
+
+def chunked_batches(chunks, reference: Callable, ros2: bool) -> Iterator[tuple[Decoded, np.ndarray]]:
+    """Chunks given as (their message pieces, the count the bag's index gives them) -> batches of about
+    BATCH_MESSAGES decoded messages and their receive times."""
     pending: list[tuple[Decoded, np.ndarray]] = []
-    for part, channels, chunks in fast:
-        for chunk in chunks:
-            expected = sum(chunk.channel_count.get(i, 0) for i in channels)
-            raw = mcapfast.chunk_bytes(part, chunk)
-            pending.append(_decode_chunk(mcapfast.chunk_messages(raw, channels), reference, expected))
-            if sum(p[1].size for p in pending) >= BATCH_MESSAGES:
-                yield _concat(pending)
-                pending = []
+    for pieces, expected in chunks:
+        pending.append(_decode_chunk(pieces, reference, expected, ros2))
+        if sum(p[1].size for p in pending) >= BATCH_MESSAGES:
+            yield _concat(pending)
+            pending = []
     if pending:
         yield _concat(pending)
 
 
-def _decode_chunk(pieces, reference: Callable, expected: int) -> tuple[Decoded, np.ndarray]:
-    """One MCAP chunk's messages decoded, in log-time order (ties in file order, as rosbags yields);
+def _decode_chunk(pieces, reference: Callable, expected: int, ros2: bool) -> tuple[Decoded, np.ndarray]:
+    """One chunk's messages decoded, in log-time order (ties in file order, as rosbags yields);
     fewer than the ``expected`` of the chunk's index are completed by LOST entries at its end."""
     pieces = list(pieces)
     receive = np.concatenate([times for times, _ in pieces]) if pieces else np.zeros(0, dtype=np.int64)
@@ -232,14 +256,14 @@ def _decode_chunk(pieces, reference: Callable, expected: int) -> tuple[Decoded, 
     for times, messages in pieces:
         where = np.arange(at, at + times.size)
         if isinstance(messages, list):
-            single = decode_batch(messages, True, reference)
+            single = decode_batch(messages, ros2, reference)
             out.stamp_ns[where], out.floats[where], out.damage[where] = (
                 single.stamp_ns,
                 single.floats,
                 single.damage,
             )
         else:
-            decode_rows(messages, True, reference, out, where)
+            decode_rows(messages, ros2, reference, out, where)
         at += times.size
     if receive.size > 1 and np.any(np.diff(receive) < 0):
         order = np.argsort(receive, kind="stable")
@@ -425,27 +449,42 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
     the keys of the text formats' ingest."""
     path = Path(path)
     broken = _library_errors()
-    time_source = sensor.get("time_source", "header")
+    stream = _Stream(sensor.get("time_source", "header"))
+    with _source(path, sensor, broken) as (topic, dialect, batches):
+        try:
+            for decoded, receive in batches:
+                _feed(stream, decoded, receive, on_samples, on_rejects)
+        except broken as err:
+            raise IngestError(
+                f"{path}: broken bag after message {stream.n_messages} of {topic} ({' '.join(str(err).split())[:200]})"
+            ) from None
+        _flush(stream, on_samples)
+    return _meta(path, sensor, stream, topic, dialect)
+
+
+@contextmanager
+def _source(path: Path, sensor: dict, broken: tuple):
+    """(topic, dialect, batches) of the bag: ROS 1 through ros1fast where it applies, everything else
+    through rosbags' AnyReader (MCAP storage then through mcapfast)."""
+    from allanflow import ros1fast
+
+    bag = ros1fast.open_bag(path) if path.suffix == ".bag" and path.is_file() else None
+    if bag is not None:
+        topic = choose_topic(bag.topics, sensor.get("topic"), path)
+        chunks = ros1fast.chunks_of(bag, topic)
+        if chunks is not None:
+            with open(path, "rb") as bio:
+                yield topic, "ros1 bag", ros1_batches(bag, topic, chunks, bio)
+            return
     try:
         reader = open_bag(path)
     except broken as err:
         raise IngestError(f"{path}: cannot read as a ROS bag ({' '.join(str(err).split())[:200]})") from None
     try:
         topic = choose_topic(reader.topics, sensor.get("topic"), path)
-        stream = _Stream(time_source)
-        try:
-            for decoded, receive in decoded_batches(reader, topic, reference_decoder(reader)):
-                _feed(stream, decoded, receive, on_samples, on_rejects)
-        except broken as err:
-            at = stream.n_messages
-            raise IngestError(
-                f"{path}: broken bag after message {at} of {topic} ({' '.join(str(err).split())[:200]})"
-            ) from None
-        _flush(stream, on_samples)
-        dialect = storage_of(path, reader)
+        yield topic, storage_of(path, reader), decoded_batches(reader, topic, reference_decoder(reader))
     finally:
         reader.close()
-    return _meta(path, sensor, stream, topic, dialect)
 
 
 def _library_errors() -> tuple[type[Exception], ...]:
@@ -454,8 +493,9 @@ def _library_errors() -> tuple[type[Exception], ...]:
     from rosbags.highlevel import AnyReaderError
     from rosbags.rosbag1 import ReaderError as Ros1Error
     from rosbags.rosbag2 import ReaderError as Ros2Error
+    from rosbags.typesys import TypesysError
 
-    return (AnyReaderError, Ros1Error, Ros2Error, apsw.Error, OSError, EOFError, ValueError)
+    return (AnyReaderError, Ros1Error, Ros2Error, TypesysError, apsw.Error, OSError, EOFError, ValueError)
 
 
 def _meta(path: Path, sensor: dict, stream: _Stream, topic: str, dialect: str) -> dict:
