@@ -1,5 +1,6 @@
-"""Ingest of a long ROS 2 MCAP bag (default 8 h at 400 Hz: 11.5 M sensor_msgs/msg/Imu messages) against
-rosbags' own reading loop, side by side: wall time and peak RSS, each in a fresh process.
+"""Ingest of a long ROS 2 MCAP bag (default 8 h at 400 Hz: 11.5 M sensor_msgs/msg/Imu messages; or
+--storage sqlite3 / ros1) against rosbags' own reading loop, side by side: wall time and peak RSS, each
+in a fresh process.
 
 Two baselines: rosbags' bare reading loop ``for connection, timestamp, raw in reader.messages(...)``
 (the floor of any reader built on it: it touches every message and decodes none), and, with
@@ -10,7 +11,7 @@ for 8 h, so measure it on a shorter bag). Neither writes Parquet. The ingest is 
 
 The bag is written once by rosbags' MCAP writer (several minutes for 8 h) and kept under --dir.
 
-    nice python benchmarks/bench_rosbag.py [--hours 8] [--rate-hz 400] [--deserialize] [--dir DIR]
+    nice python benchmarks/bench_rosbag.py [--hours 8] [--rate-hz 400] [--storage mcap] [--deserialize] [--dir DIR]
 """
 
 from __future__ import annotations
@@ -40,15 +41,15 @@ def blocks(n: int, rate_hz: float):
         yield stamp + 200_000, stamp, accel, gyro, np.full(k, 1e-4), np.full(k, 1e-6)
 
 
-def make_bag(folder: Path, hours: float, rate_hz: float) -> tuple[Path, int]:
+def make_bag(folder: Path, hours: float, rate_hz: float, storage: str) -> tuple[Path, int]:
     from allanflow.bagwrite import write_imu_blocks
 
     n = int(hours * 3600 * rate_hz)
-    bag = folder / f"imu_{hours:g}h_{rate_hz:g}hz"
-    if not (bag / "metadata.yaml").exists():
+    bag = folder / f"imu_{hours:g}h_{rate_hz:g}hz{'.bag' if storage == 'ros1' else '_' + storage}"
+    if not (bag.is_file() or (bag / "metadata.yaml").exists()):
         folder.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
-        write_imu_blocks(bag, "mcap", blocks(n, rate_hz))
+        write_imu_blocks(bag, storage, blocks(n, rate_hz))
         print(f"wrote {bag} ({n:,} messages) in {time.perf_counter() - started:.0f} s", flush=True)
     return bag, n
 
@@ -107,6 +108,7 @@ def main() -> None:
     p.add_argument("--hours", type=float, default=8.0)
     p.add_argument("--rate-hz", type=float, default=400.0)
     p.add_argument("--dir", type=Path, default=Path("/tmp/allanflow-bench-rosbag"))
+    p.add_argument("--storage", choices=["mcap", "sqlite3", "ros1"], default="mcap")
     p.add_argument("--deserialize", action="store_true", help="also time the loop with reader.deserialize")
     p.add_argument("--child", choices=list(CHILDREN), help=argparse.SUPPRESS)
     p.add_argument("--bag", type=Path, help=argparse.SUPPRESS)
@@ -116,9 +118,9 @@ def main() -> None:
         peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         print(json.dumps(result | {"peak_mb": peak_mb}))
         return
-    bag, n = make_bag(a.dir, a.hours, a.rate_hz)
-    size_mb = sum(f.stat().st_size for f in bag.iterdir()) / 1e6
-    print(f"{a.hours:g} h x {a.rate_hz:g} Hz ROS 2 MCAP bag: {n:,} messages, {size_mb:,.0f} MB")
+    bag, n = make_bag(a.dir, a.hours, a.rate_hz, a.storage)
+    size_mb = sum(f.stat().st_size for f in ([bag] if bag.is_file() else bag.iterdir())) / 1e6
+    print(f"{a.hours:g} h x {a.rate_hz:g} Hz {a.storage} bag: {n:,} messages, {size_mb:,.0f} MB")
     kinds = ["ingest", "loop"] + (["deserialize"] if a.deserialize else [])
     results = {kind: measure(kind, bag, a.dir) for kind in kinds}
     assert all(r["n"] == n for r in results.values()), (results, n)
