@@ -43,7 +43,7 @@ def test_each_edit_reruns_only_the_stages_that_read_it(built, tmp_path):
         ),
         (
             lambda c: c["sensors"]["bee"].update(gravity=9.8),
-            {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "report": 1, "compare": 1},
+            {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "report": 1, "compare_inputs": 1, "compare": 1},
         ),
         (lambda c: c["allan"].update(kinds=["modified"]), {"allan": 3, "fit": 3, "report": 3, "compare": 1}),
         (lambda c: c["sessions"]["m2"].update(label="bench 2"), {"compare_inputs": 1, "report": 1, "compare": 1}),
@@ -115,7 +115,7 @@ def test_a_failure_after_trim_is_the_sessions_status_to_the_end(built, tmp_path)
     (root / "raw" / "flat.log").write_text(header + rows)  # a stuck sensor: passes the trim, no noise to fit
     config = yaml.safe_load((root / "config.yaml").read_text())
     config["sessions"]["flat"] = {"sensor": "mpu", "raw": "raw/flat.log", "warmup": 60}
-    config["qc"]["policy"] = {"resolution": "warn"}
+    config["qc"]["policy"] = {"resolution": "warn", "stuck": "warn"}  # let the dead sensor through the checks
     (root / "config.yaml").write_text(yaml.safe_dump(config, allow_unicode=True))
     result = snakemake(root)
     assert result.returncode == 0, result.stderr[-2000:]

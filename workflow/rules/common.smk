@@ -50,6 +50,12 @@ def session_files(name):
     return expand(f"results/{{session}}/{name}", session=SESSIONS)
 
 
+def comparison_sensor(sensor_id):
+    """The sensor settings the comparison reads: the study it belongs to, its local gravity."""
+    sensor = CONFIG["sensors"][sensor_id]
+    return {key: sensor[key] for key in ("study", "gravity") if key in sensor}
+
+
 def comparison_inputs():
     """What the comparison reads, per session: its files and its label (written to a file by the
     compare_inputs rule, so the comparison's command line stays short for any number of sessions).
@@ -58,7 +64,7 @@ def comparison_inputs():
         {
             "session": s,
             "label": CONFIG["sessions"][s]["label"],
-            "sensor": CONFIG["sensors"][CONFIG["sessions"][s]["sensor"]],
+            "sensor": comparison_sensor(CONFIG["sessions"][s]["sensor"]),
             "qc": f"results/{s}/qc.json",
             "noise": f"results/{s}/noise.json",
             "allan": f"results/{s}/allan.parquet",
