@@ -14,8 +14,10 @@ include: "workflow/rules/checks.smk"
 include: "workflow/rules/trim.smk"
 include: "workflow/rules/allan.smk"
 include: "workflow/rules/fit.smk"
+include: "workflow/rules/export.smk"
 include: "workflow/rules/report.smk"
 include: "workflow/rules/compare.smk"
+include: "workflow/rules/summary.smk"
 
 
 rule all:

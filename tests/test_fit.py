@@ -1,4 +1,4 @@
-"""Fit: recovery of planted terms, identifiability, the study's method, units and Kalibr export."""
+"""Fit: recovery of planted terms, identifiability, the study's method, the slopes method, units."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import polars as pl
 import pytest
 from allanflow.allan import allan_deviation
-from allanflow.fit import fit_ieee, fit_paper, fit_session, fit_slopes, kalibr_yaml, model_adev
+from allanflow.fit import BIAS_FACTOR, fit_ieee, fit_paper, fit_session, fit_slopes, model_adev
 from allanflow.simulate import TERMS, NoiseTerms, noise_series, term_series
 
 RATE = 100.0
@@ -86,15 +86,46 @@ def test_slopes_method_reads_lines_from_the_curve():
     assert result["K"] == pytest.approx(truth["K"], rel=0.02)
 
 
-def test_kalibr_export_takes_the_largest_axis():
-    noise = {"session": "s", "axes": {
-        "ax": {"N": {"value": 1e-3}, "K": {"value": 1e-5}}, "ay": {"N": {"value": 2e-3}, "K": {"value": 3e-5}},
-        "gx": {"N": {"value": 1e-4}, "K": {"value": 1e-6}}}}  # fmt: skip
-    text = kalibr_yaml(noise, 200.0)
-    assert "accelerometer_noise_density: 2.000000e-03" in text
-    assert "accelerometer_random_walk: 3.000000e-05" in text
-    assert "gyroscope_noise_density: 1.000000e-04" in text
-    assert "update_rate: 200" in text
+def mathworks_example(tau: np.ndarray, adev: np.ndarray) -> dict[str, float]:
+    """The MathWorks example "Inertial Sensor Noise Analysis Using Allan Variance", line by line:
+    logtau = log10(tau); logadev = log10(adev); dlogadev = diff(logadev) ./ diff(logtau);
+    [~, i] = min(abs(dlogadev - slope)); b = logadev(i) - slope*logtau(i); then N = 10^(slope*log10(1) + b),
+    K = 10^(slope*log10(3) + b), B = 10^(b - log10(scfB)) with scfB = sqrt(2*log(2)/pi)."""
+    logtau, logadev = np.log10(tau), np.log10(adev)
+    dlogadev = np.diff(logadev) / np.diff(logtau)
+
+    def intercept(slope):
+        i = np.argmin(np.abs(dlogadev - slope))
+        return logadev[i] - slope * logtau[i]
+
+    scf_b = math.sqrt(2 * math.log(2) / math.pi)
+    return {
+        "N": 10 ** (-0.5 * math.log10(1) + intercept(-0.5)),
+        "K": 10 ** (0.5 * math.log10(3) + intercept(0.5)),
+        "B": 10 ** (intercept(0.0) - math.log10(scf_b)),
+    }
+
+
+def test_slopes_follow_the_mathworks_procedure_on_a_simulated_record():
+    truth = NoiseTerms(N=2e-3, B=2e-4, K=2e-5)  # white noise, then a flat floor, then a random walk
+    table = adev_table(truth, 6, seed=11, rate=10.0)
+    ours = fit_slopes(table)
+    theirs = mathworks_example(table["tau_s"].to_numpy(), table["adev"].to_numpy())
+    for term in ("N", "B", "K"):
+        assert ours[term] == pytest.approx(theirs[term], rel=0.01), term
+    assert ours["N"] == pytest.approx(truth.N, rel=0.1)  # and the procedure reads the planted white noise
+    assert truth.B < ours["B"] < 3 * truth.B  # the flat line sits above B where the other terms add
+    assert math.sqrt(BIAS_FACTOR) == pytest.approx(0.664, abs=1e-3)
+
+
+def test_slopes_ignore_noisy_long_tau_points_below_the_white_noise_line():
+    """A single low point at long tau would pull a line touching the curve from below; the local-slope
+    rule reads N where the curve runs at -1/2."""
+    tau = np.geomspace(0.01, 1e3, 50)
+    dev = model_adev(tau, {"Q": 0.0, "N": 1e-3, "B": 0.0, "K": 0.0, "R": 0.0})
+    dev[-1] *= 0.3
+    result = fit_slopes(pl.DataFrame({"tau_s": tau, "adev": dev}))
+    assert result["N"] == pytest.approx(1e-3, rel=1e-6)
 
 
 def test_recovers_rate_ramp():

@@ -54,8 +54,21 @@ def cmd_allan(a) -> None:
 def cmd_fit(a) -> None:
     from allanflow import fit
 
-    noise = fit.run(a.allan, a.qc, a.settings, a.noise, a.kalibr)
+    noise = fit.run(a.allan, a.settings, a.noise)
     log.info("fit: %s", noise["status"])
+
+
+def cmd_export(a) -> None:
+    from allanflow import exports
+
+    for path in exports.run(a.noise, a.qc, a.settings, a.out_dir):
+        log.info("export: %s", path)
+
+
+def cmd_summary(a) -> int:
+    from allanflow import summary
+
+    return summary.run(a.results, a.sessions, a.fail_run_on, a.out, a.settings)
 
 
 def cmd_report(a) -> None:
@@ -123,7 +136,7 @@ def write_failed_outputs(args, reason: str) -> bool:
     elif args.command == "fit":
         from allanflow.fit import write_failed
 
-        write_failed(args.settings, reason, args.noise, args.kalibr)
+        write_failed(args.settings, reason, args.noise)
     else:
         return False
     return True
@@ -155,7 +168,9 @@ def parser() -> argparse.ArgumentParser:
     )
     s = stage("allan", cmd_allan, "trimmed.parquet -> allan.parquet", "trimmed", "qc", "settings", "out")
     s.add_argument("--threads", type=int, default=1)
-    stage("fit", cmd_fit, "allan.parquet -> noise.json + kalibr_imu.yaml", "allan", "qc", "settings", "noise", "kalibr")
+    stage("fit", cmd_fit, "allan.parquet -> noise.json", "allan", "settings", "noise")
+    stage("export", cmd_export, "noise.json -> Kalibr, OpenVINS, VINS, ORB-SLAM3 and discrete-time files",
+          "noise", "qc", "settings", "out-dir")  # fmt: skip
     stage(
         "report",
         cmd_report,
@@ -175,6 +190,13 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--settings", required=True, type=_settings, help="JSON: session id -> settings")
     s.add_argument("--html", required=True)
     s.add_argument("--csv", required=True)
+    s = sub.add_parser("summary", help="the run's end: one line per session; exit 1 when fail_run_on says so")
+    s.set_defaults(func=cmd_summary)
+    s.add_argument("--results", required=True)
+    s.add_argument("--sessions", required=True, nargs="+")
+    s.add_argument("--fail-run-on", choices=["fail", "warn", "never"], default="fail")
+    s.add_argument("--out", help="also write the summary here (text)")
+    s.add_argument("--settings", type=_settings, help="JSON: session id -> settings (datasheet values, gravity)")
     s = sub.add_parser("simulate", help="seeded static recordings with given noise terms (or the demo raw/ files)")
     s.set_defaults(func=cmd_simulate)
     s.add_argument("--demo", metavar="DIR", help="write the four demo recordings into DIR")
@@ -196,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     from allanflow.errors import ConfigError, IngestError
 
     try:
-        args.func(args)
+        code = args.func(args)
     except (ConfigError, IngestError) as err:
         print(f"allanflow: {err}", file=sys.stderr)
         return 2
@@ -205,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         reason = f"internal error in {args.command}: {type(err).__name__}: {' '.join(str(err).split())[:200]}"
         print(f"allanflow {args.command}: {reason} (traceback above); please report it", file=sys.stderr)
         return 0 if write_failed_outputs(args, reason) else 1
-    return 0
+    return code or 0
 
 
 if __name__ == "__main__":

@@ -47,9 +47,13 @@ def validate(config: dict, base_dir: str | Path = ".") -> None:
         if not raw.is_file():
             raise ConfigError(f"config: sessions.{sid}.raw: file not found: {session['raw']}")
     for sid, sensor in config["sensors"].items():
-        if sensor["format"] == "csv" and "columns" not in sensor:
-            raise ConfigError(f"config: sensors.{sid}.columns: required for format csv")
-        if sensor["format"] == "csv" and "t" not in sensor.get("columns", {}) and "rate_hz" not in sensor:
+        if sensor["format"] == "csv" and "columns" not in sensor and "preset" not in sensor:
+            raise ConfigError(f"config: sensors.{sid}.columns: required for format csv (or a preset:)")
+        if sensor["format"] != "csv" and ("preset" in sensor or "decimal" in sensor):
+            key = "preset" if "preset" in sensor else "decimal"
+            raise ConfigError(f"config: sensors.{sid}.{key}: only for format csv")
+        if (sensor["format"] == "csv" and "preset" not in sensor and "t" not in sensor.get("columns", {})
+                and "rate_hz" not in sensor):  # fmt: skip
             raise ConfigError(f"config: sensors.{sid}.rate_hz: required when columns has no t")
 
 
@@ -81,5 +85,15 @@ def session_settings(config: dict, session_id: str) -> dict:
         "taus": allan.get("taus", DEFAULT_TAUS),
         "kinds": allan.get("kinds", []),
         "fit": config.get("fit", {}) or {},
-        "qc": config.get("qc", {}) or {},
+        "qc": _qc_settings(config, session),
+        "rostopic": session.get("rostopic", "/imu0"),
+        "export": config.get("export", {}) or {},
     }
+
+
+def _qc_settings(config: dict, session: dict) -> dict:
+    """The qc section with the session's own overrides (min_kept_s) applied."""
+    qc = dict(config.get("qc", {}) or {})
+    if "min_kept_s" in session:
+        qc["min_kept_s"] = session["min_kept_s"]
+    return qc

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import polars as pl
@@ -303,26 +302,32 @@ def fit_paper(table: pl.DataFrame) -> dict:
 
 
 def fit_slopes(table: pl.DataFrame) -> dict[str, float | None]:
-    """Straight-line method: each term read off the line of its slope through the curve's points.
+    """Straight-line method of the MathWorks example "Inertial Sensor Noise Analysis Using Allan Variance".
 
-    For slope s the line through a point is sigma(tau) = c tau^s; each term takes the smallest c over
-    the points (the line that touches the curve from below), then N = sigma(1 s), K = sigma(3 s)
-    on their lines, Q = sigma(sqrt(3) s), R = sigma(sqrt(2) s), and B = min(sigma) / 0.664.
+    For a term of log-log slope s, the point of the curve where the local slope (of consecutive
+    points, d log10 sigma / d log10 tau, taken at the segment's first point) is closest to s fixes a
+    line sigma = c tau^s through it; the term is read off that line: N at tau = 1 s (s = -1/2),
+    K at tau = 3 s (s = +1/2), Q at tau = sqrt(3) s (s = -1), R at tau = sqrt(2) s (s = +1), and
+    B = sigma / sqrt(2 ln2 / pi) on the flat line (s = 0). None where the curve has fewer than two points.
     """
     tau = table["tau_s"].to_numpy()
     dev = table["adev"].to_numpy()
-    if tau.size == 0:
+    if tau.size < 2:
         return dict.fromkeys(TERMS)
+    log_tau, log_dev = np.log10(tau), np.log10(dev)
+    local_slope = np.diff(log_dev) / np.diff(log_tau)
 
-    def touch(slope: float) -> float:
-        return float(np.min(dev / tau**slope))
+    def on_line(slope: float, at_tau: float) -> float:
+        i = int(np.argmin(np.abs(local_slope - slope)))
+        intercept = log_dev[i] - slope * log_tau[i]
+        return float(10 ** (slope * math.log10(at_tau) + intercept))
 
     return {
-        "Q": touch(-1.0) / math.sqrt(3),
-        "N": touch(-0.5),
-        "B": float(np.min(dev)) / 0.664,
-        "K": touch(0.5) * math.sqrt(3.0),
-        "R": touch(1.0) * math.sqrt(2.0),
+        "Q": on_line(-1.0, math.sqrt(3.0)),
+        "N": on_line(-0.5, 1.0),
+        "B": on_line(0.0, 1.0) / math.sqrt(BIAS_FACTOR),
+        "K": on_line(0.5, 3.0),
+        "R": on_line(1.0, math.sqrt(2.0)),
     }
 
 
@@ -337,56 +342,6 @@ def term_adev(tau: np.ndarray, term: str, value: float) -> np.ndarray:
     theta = np.zeros(len(TERMS))
     theta[TERMS.index(term)] = value**2
     return np.sqrt(design(np.asarray(tau, dtype=float)) @ theta)
-
-
-# Kalibr's IMU noise model (kalibr wiki "IMU Noise Model"): the continuous-time white-noise density
-# sigma_n equals N (m/s^2/sqrt(Hz) = m/s/sqrt(s) for accelerometers, rad/s/sqrt(Hz) for gyros), and the
-# bias random walk sigma_b equals K (m/s^3/sqrt(Hz), rad/s^2/sqrt(Hz)): both read off the Allan curve
-# at tau = 1 s and tau = 3 s in the same way. Kalibr takes no bias-instability term.
-
-
-KALIBR_PARAMETERS = (  # key, axis prefix, term, unit
-    ("accelerometer_noise_density", "a", "N", "m/s²/√Hz"),
-    ("accelerometer_random_walk", "a", "K", "m/s³/√Hz"),
-    ("gyroscope_noise_density", "g", "N", "rad/s/√Hz"),
-    ("gyroscope_random_walk", "g", "K", "rad/s²/√Hz"),
-)
-
-
-def kalibr_parameters(noise: dict) -> list[dict]:
-    """Kalibr's four parameters: per axis, and the conservative (largest) value with its axis.
-
-    A term the data cannot show enters with its upper bound: a zero random walk would make a filter
-    trust its bias forever.
-    """
-    out = []
-    for key, prefix, term, unit in KALIBR_PARAMETERS:
-        terms = {a: t[term] for a, t in noise.get("axes", {}).items() if a.startswith(prefix)}
-        resolved = {a: c.get("identifiable", True) for a, c in terms.items()}
-        per_axis = {a: (c["value"] if resolved[a] else c["hi"], not resolved[a]) for a, c in terms.items()}
-        worst = max(per_axis, key=lambda a: per_axis[a][0]) if per_axis else None
-        out.append({"key": key, "unit": unit, "per_axis": per_axis, "axis": worst,
-                    "value": per_axis[worst][0] if worst else None, "bound": per_axis[worst][1] if worst else False})  # fmt: skip
-    return out
-
-
-def kalibr_yaml(noise: dict, rate_hz: float) -> str:
-    """Kalibr imu.yaml text: conservative (largest over axes) densities, with the per-axis values."""
-    lines = [f"# Kalibr IMU noise parameters of session {noise['session']} (allanflow, IEEE fit)",
-             "# densities = N (white noise) and K (random walk) of the Allan fit; largest over the axes;",
-             "# a term the record cannot resolve enters with its 95 % upper bound"]  # fmt: skip
-    for p in kalibr_parameters(noise):
-        if p["value"] is None:
-            lines.append(
-                f"# {p['key']}: no {'gyro' if p['key'].startswith('gyro') else 'accelerometer'} axes in this log"
-            )
-            continue
-        detail = ", ".join(
-            f"{a}={v:.4e}" + (" (upper bound)" if bound else "") for a, (v, bound) in p["per_axis"].items()
-        )
-        lines.append(f"{p['key']}: {p['value']:.6e}  # per axis: {detail}")
-    lines.append(f"update_rate: {rate_hz:.6g}")
-    return "\n".join(lines) + "\n"
 
 
 def term_units(axis: str) -> dict[str, str]:
@@ -422,31 +377,28 @@ def _same_shape(fits: dict[str, PointFit]) -> list[list[str]]:
     return list(groups.values())
 
 
-def run(allan_path: str, qc_path: str, settings: dict, noise_out: str, kalibr_out: str) -> dict:
-    """The fit stage: allan.parquet -> noise.json and kalibr_imu.yaml."""
+def run(allan_path: str, settings: dict, noise_out: str) -> dict:
+    """The fit stage: allan.parquet -> noise.json (the estimator files come from it, see exports.py)."""
     import numba
 
-    from allanflow.io import read_json, read_table, write_json
+    from allanflow.io import read_table, write_json
 
     numba.set_num_threads(1)  # the bootstrap's records are short: threads would only contend with other jobs
     table, meta = read_table(allan_path)
-    qc = read_json(qc_path)
     if meta.get("status") != "ok" or table.height == 0:
-        return write_failed(settings, meta.get("reason") or "no Allan deviation to fit", noise_out, kalibr_out)
+        return write_failed(settings, meta.get("reason") or "no Allan deviation to fit", noise_out)
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
              "method": "ieee", "status": "ok", "axes": {}}  # fmt: skip
     noise |= fit_session(table, seed=int(settings.get("fit", {}).get("seed", 0)))
-    Path(kalibr_out).write_text(kalibr_yaml(noise, qc["rate_hz"]))
     write_json(noise_out, noise)
     return noise
 
 
-def write_failed(settings: dict, reason: str, noise_out: str, kalibr_out: str) -> dict:
-    """noise.json and kalibr_imu.yaml of a failed session, saying why."""
+def write_failed(settings: dict, reason: str, noise_out: str) -> dict:
+    """noise.json of a failed session, saying why."""
     from allanflow.io import write_json
 
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
              "method": "ieee", "status": "fail", "reason": reason, "axes": {}}  # fmt: skip
-    Path(kalibr_out).write_text(f"# no Kalibr parameters: session {settings['session']} failed: {reason}\n")
     write_json(noise_out, noise)
     return noise

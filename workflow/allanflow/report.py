@@ -15,7 +15,8 @@ import numpy as np
 import polars as pl
 
 from allanflow import plots
-from allanflow.fit import kalibr_parameters, model_adev, term_adev
+from allanflow.exports import kalibr_parameters
+from allanflow.fit import model_adev, term_adev
 from allanflow.simulate import TERMS
 from allanflow.units import GYRO_DISPLAY_UNITS, STUDY_UNITS, datasheet_units
 

@@ -312,5 +312,7 @@ def _trim_checks(info: dict, checks: dict, qc_settings: dict, check) -> list[dic
     kept_s = info["kept_s"]
     min_kept = float(qc_settings.get("min_kept_s", DEFAULT_MIN_KEPT_S))
     out.append(check("kept_duration", "fail" if kept_s < min_kept else "pass", kept_s,
-                     f"{kept_s:.0f} s kept after the warm-up (at least {min_kept:.0f} s needed)"))  # fmt: skip
+                     f"{kept_s:.0f} s kept after the warm-up (at least {min_kept:.0f} s needed"
+                     + ("" if kept_s >= min_kept else "; set sessions.<id>.min_kept_s or qc.min_kept_s to change it")
+                     + ")"))  # fmt: skip
     return out

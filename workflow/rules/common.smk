@@ -5,6 +5,7 @@ import re
 import sys
 
 from allanflow.config import ConfigError, session_settings, validate
+from allanflow.exports import FILES as EXPORT_FILES
 
 try:
     validate(config)
@@ -47,7 +48,12 @@ def session_files(name):
 
 
 def get_final_output():
-    return session_files("report.html") + [
-        "results/comparison/report.html",
-        "results/comparison/noise_table.csv",
-    ]
+    exports = [f for name in EXPORT_FILES for f in session_files(name)]  # exports.FILES
+    return (
+        session_files("report.html")
+        + exports
+        + [
+            "results/comparison/report.html",
+            "results/comparison/noise_table.csv",
+        ]
+    )

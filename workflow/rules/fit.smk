@@ -1,10 +1,8 @@
 rule fit:
     input:
         allan="results/{session}/allan.parquet",
-        qc="results/{session}/qc.json",
     output:
         noise="results/{session}/noise.json",
-        kalibr="results/{session}/kalibr_imu.yaml",
     log:
         "results/logs/fit/{session}.log",
     benchmark:
@@ -14,5 +12,5 @@ rule fit:
     params:
         settings=settings_of,
     shell:
-        "allanflow fit --allan {input.allan:q} --qc {input.qc:q} --settings {params.settings:q}"
-        " --noise {output.noise:q} --kalibr {output.kalibr:q} 2> {log:q}"
+        "allanflow fit --allan {input.allan:q} --settings {params.settings:q}"
+        " --noise {output.noise:q} 2> {log:q}"

@@ -27,6 +27,25 @@ properties:
         time_unit_s: {type: number, exclusiveMinimum: 0, description: "csv: seconds per unit of the t column"}
         rate_hz: {type: number, exclusiveMinimum: 0, description: "nominal rate; required without timestamps"}
         gravity: {type: number, minimum: 9.7, maximum: 9.9, description: "local gravity in m/s^2"}
+        preset:
+          enum: [phyphox, sensor-logger, arduino]
+          description: "csv only: the column names, units and clock of a common export, no columns: needed"
+        decimal:
+          enum: [".", ","]
+          description: "csv only: decimal mark (auto: a comma when the delimiter is ';' and values hold commas)"
+        datasheet:
+          type: object
+          additionalProperties: false
+          description: "datasheet values shown beside the fit, in engineers' units (README: Units)"
+          properties:
+            accel:
+              type: object
+              additionalProperties: false
+              properties: {Q: {type: number}, N: {type: number}, B: {type: number}, K: {type: number}, R: {type: number}}
+            gyro:
+              type: object
+              additionalProperties: false
+              properties: {Q: {type: number}, N: {type: number}, B: {type: number}, K: {type: number}, R: {type: number}}
         columns:
           type: object
           additionalProperties: false
@@ -57,6 +76,21 @@ properties:
             - {const: auto}
           default: auto
         label: {type: string}
+        rostopic: {type: string, default: /imu0, description: "IMU topic written into the Kalibr, OpenVINS and VINS files"}
+        min_kept_s:
+          type: number
+          minimum: 0
+          description: "least recording kept after the warm-up, s (overrides qc.min_kept_s; default 600)"
+  fail_run_on:
+    enum: [fail, warn, never]
+    default: fail
+    description: "when the run's exit status is non-zero: a session failed (default), failed or warned, never"
+  export:
+    type: object
+    additionalProperties: false
+    properties:
+      inflate_noise: {type: number, minimum: 1, description: "factor on the white-noise densities of the exports"}
+      inflate_walk: {type: number, minimum: 1, description: "factor on the random walks of the exports"}
   allan:
     type: object
     additionalProperties: false

@@ -1,0 +1,110 @@
+"""Exports: every file reads back in the parser its tool uses (PyYAML for Kalibr; OpenCV's FileStorage for
+OpenVINS, VINS and ORB-SLAM3, which read their configs with it) and holds the right values."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import yaml
+from allanflow import exports
+
+cv2 = pytest.importorskip("cv2")
+
+ACC = {"N": 2e-3, "K": 3e-5}
+NOISE = {
+    "session": "s1",
+    "status": "ok",
+    "axes": {
+        "ax": {"N": {"value": 1e-3, "lo": 9e-4, "hi": 1.1e-3, "identifiable": True},
+               "K": {"value": 1e-5, "lo": 8e-6, "hi": 1.2e-5, "identifiable": True}},
+        "ay": {"N": {"value": ACC["N"], "lo": 1.9e-3, "hi": 2.1e-3, "identifiable": True},
+               "K": {"value": 0.0, "lo": 0.0, "hi": ACC["K"], "identifiable": False}},
+        "gx": {"N": {"value": 1e-4, "lo": 9e-5, "hi": 1.1e-4, "identifiable": True},
+               "K": {"value": 1e-6, "lo": 8e-7, "hi": 1.2e-6, "identifiable": True}},
+    },
+}  # fmt: skip
+KALIBR_KEYS = {
+    "rostopic",
+    "update_rate",
+    "accelerometer_noise_density",
+    "accelerometer_random_walk",
+    "gyroscope_noise_density",
+    "gyroscope_random_walk",
+}  # what kalibr_common.ImuParameters reads
+
+
+@pytest.fixture
+def written(tmp_path):
+    (tmp_path / "noise.json").write_text(json.dumps(NOISE))
+    (tmp_path / "qc.json").write_text(json.dumps({"rate_hz": 200.0}))
+    settings = {"session": "s1", "sensor": {}, "rostopic": "/bench/imu", "export": {"inflate_noise": 2.0}}
+    exports.run(str(tmp_path / "noise.json"), str(tmp_path / "qc.json"), settings, str(tmp_path))
+    return tmp_path
+
+
+def cv_read(path):
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    assert fs.isOpened()
+    return fs
+
+
+def test_kalibr_file_has_every_key_imu_parameters_reads(written):
+    data = yaml.safe_load((written / "kalibr_imu.yaml").read_text())
+    assert set(data) == KALIBR_KEYS
+    assert data["rostopic"] == "/bench/imu" and data["update_rate"] == 200.0
+    assert data["accelerometer_noise_density"] == pytest.approx(2 * ACC["N"], rel=1e-6)  # largest axis, inflated
+    assert data["accelerometer_random_walk"] == pytest.approx(ACC["K"], rel=1e-6)  # the bound of ay, not 0
+    assert data["gyroscope_noise_density"] == pytest.approx(2e-4, rel=1e-6)
+    assert all(data[k] > 0 for k in KALIBR_KEYS - {"rostopic"})  # Kalibr rejects a non-positive value
+
+
+def test_openvins_chain_reads_in_filestorage(written):
+    fs = cv_read(written / "openvins_imu.yaml")  # held: its nodes point into it
+    imu0 = fs.getNode("imu0")
+    assert imu0.getNode("accelerometer_noise_density").real() == pytest.approx(2 * ACC["N"], rel=1e-6)
+    assert imu0.getNode("gyroscope_random_walk").real() == pytest.approx(1e-6, rel=1e-6)
+    assert imu0.getNode("rostopic").string() == "/bench/imu"
+    assert imu0.getNode("update_rate").real() == 200.0
+    assert imu0.getNode("model").string() == "kalibr"
+    assert imu0.getNode("T_i_b").at(2).at(2).real() == 1.0 and imu0.getNode("Tg").at(0).at(0).real() == 0.0
+
+
+def test_vins_keys_read_in_filestorage(written):
+    fs = cv_read(written / "vins_imu.yaml")
+    values = {k: fs.getNode(k).real() for k in ("acc_n", "gyr_n", "acc_w", "gyr_w", "g_norm")}
+    assert values == pytest.approx({"acc_n": 4e-3, "gyr_n": 2e-4, "acc_w": 3e-5, "gyr_w": 1e-6, "g_norm": 9.80665})
+    assert fs.getNode("imu_topic").string() == "/bench/imu"
+
+
+def test_orbslam3_settings_are_reals_in_filestorage(written):
+    fs = cv_read(written / "orbslam3_imu.yaml")
+    nodes = {k: fs.getNode(f"IMU.{k}") for k in ("NoiseGyro", "NoiseAcc", "GyroWalk", "AccWalk", "Frequency")}
+    assert all(n.isReal() for n in nodes.values())  # ORB-SLAM3's readParameter<float> demands reals
+    assert nodes["NoiseAcc"].real() == pytest.approx(4e-3, rel=1e-6)
+    assert nodes["AccWalk"].real() == pytest.approx(3e-5, rel=1e-6)
+    assert nodes["Frequency"].real() == 200.0
+
+
+def test_discrete_noise_follows_the_sample_rate(written):
+    data = json.loads((written / "discrete_noise.json").read_text())
+    assert data["discrete"]["accel_noise_std"] == pytest.approx(4e-3 * math.sqrt(200.0))
+    assert data["discrete"]["gyro_bias_step_std"] == pytest.approx(1e-6 / math.sqrt(200.0))
+
+
+def test_accelerometer_only_log_gets_placeholder_gyro_keys(tmp_path):
+    noise = {**NOISE, "axes": {a: t for a, t in NOISE["axes"].items() if a[0] == "a"}}
+    terms = exports.estimator_terms(noise, 100.0)
+    data = yaml.safe_load(exports.kalibr_yaml(noise, terms))
+    assert set(data) == KALIBR_KEYS and data["rostopic"] == "/imu0"
+    assert data["gyroscope_noise_density"] == exports.GYRO_PLACEHOLDER["N"]
+    assert "placeholder" in exports.kalibr_yaml(noise, terms)
+
+
+def test_failed_session_writes_files_that_say_why(tmp_path):
+    (tmp_path / "noise.json").write_text(json.dumps({"status": "fail", "reason": "file is empty", "axes": {}}))
+    (tmp_path / "qc.json").write_text(json.dumps({"rate_hz": None}))
+    paths = exports.run(str(tmp_path / "noise.json"), str(tmp_path / "qc.json"), {"session": "s"}, str(tmp_path))
+    assert "file is empty" in paths[0].read_text()
+    assert json.loads(paths[-1].read_text())["status"] == "fail"

@@ -1,0 +1,96 @@
+"""Summary: how the run went, on one screen, and the exit status a script or CI job can test.
+
+Per session: its status, the reasons when it did not pass, the headline N and B per axis in engineers'
+units, and the paths of its report and exports. ``fail_run_on`` (config, default ``fail``) sets when the
+run's exit status is non-zero: ``fail`` when any session failed, ``warn`` when any failed or warned,
+``never``. A session whose outputs are missing (its job crashed) counts as failed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from allanflow.headline import axis_headlines
+
+FAIL_RUN_ON = ("fail", "warn", "never")
+STATUS_RANK = {"pass": 0, "warn": 1, "fail": 2}
+
+
+def session_summary(results_dir: str | Path, session: str, sensor: dict | None = None) -> dict:
+    """One session's line of the summary, from its qc.json and noise.json (missing files: incomplete)."""
+    folder = Path(results_dir) / session
+    try:
+        qc = json.loads((folder / "qc.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {"session": session, "status": "fail", "reasons": ["incomplete: its jobs did not finish (see results/logs)"],
+                "axes": [], "report": None}  # fmt: skip
+    try:
+        noise = json.loads((folder / "noise.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        noise = {}
+    reasons = list(qc.get("reasons") or [])
+    if qc.get("status") == "warn" and not reasons:
+        reasons = [f"{c['name']}: {c['detail']}" for c in qc.get("checks", []) if c.get("status") == "warn"]
+    report = folder / "report.html"
+    return {"session": session, "sensor": qc.get("sensor"), "status": qc.get("status", "fail"), "reasons": reasons,
+            "axes": axis_headlines(noise, sensor or {}, ("N", "B")),
+            "report": str(report) if report.is_file() else None}  # fmt: skip
+
+
+def collect(results_dir: str | Path, sessions: list[str], sensors: dict[str, dict] | None = None) -> list[dict]:
+    """The summary of every session; ``sensors``: session id -> its sensor config (datasheet, gravity)."""
+    sensors = sensors or {}
+    return [session_summary(results_dir, s, sensors.get(s)) for s in sessions]
+
+
+def exit_code(rows: list[dict], fail_run_on: str = "fail") -> int:
+    """1 when a session reached the status ``fail_run_on`` names (or worse), else 0."""
+    if fail_run_on not in FAIL_RUN_ON:
+        raise ValueError(f"fail_run_on: {fail_run_on!r}, expected one of {', '.join(FAIL_RUN_ON)}")
+    if fail_run_on == "never":
+        return 0
+    worst = max((STATUS_RANK.get(r["status"], 2) for r in rows), default=0)
+    return int(worst >= STATUS_RANK[fail_run_on])
+
+
+def render_text(rows: list[dict], results_dir: str | Path, fail_run_on: str) -> str:
+    """The end-of-run screen."""
+    counts = {s: sum(r["status"] == s for r in rows) for s in STATUS_RANK}
+    lines = [f"allanflow: {len(rows)} sessions: {counts['pass']} pass, {counts['warn']} warn, {counts['fail']} fail"]
+    for r in rows:
+        lines.append(f"  {r['session']:<16} {r['status'].upper():<4}  {r['report'] or '(no report)'}")
+        for reason in r["reasons"][:3] if r["status"] != "pass" else []:
+            lines.append(f"      why: {reason}")
+        for axis in r["axes"]:
+            terms = "   ".join(f"{c['term']} {c['text']}" for c in axis["cells"])
+            lines.append(f"      {axis['axis']}: {terms}")
+    comparison = Path(results_dir) / "comparison" / "report.html"
+    if comparison.is_file():
+        lines.append(f"  comparison: {comparison}")
+    code = exit_code(rows, fail_run_on)
+    verdict = "exit status 1" if code else "exit status 0"
+    lines.append(f"  {verdict} (fail_run_on: {fail_run_on})")
+    return "\n".join(lines) + "\n"
+
+
+def finish(results_dir: str | Path, sessions: list[str], fail_run_on: str = "fail",
+           sensors: dict[str, dict] | None = None, stream=None) -> int:  # fmt: skip
+    """Print the end-of-run screen to ``stream`` (stdout) and return the run's exit status."""
+    import sys
+
+    rows = collect(results_dir, sessions, sensors)
+    (stream or sys.stdout).write(render_text(rows, results_dir, fail_run_on))
+    return exit_code(rows, fail_run_on)
+
+
+def run(results_dir: str, sessions: list[str], fail_run_on: str, out: str | None = None,
+        settings: dict[str, dict] | None = None) -> int:  # fmt: skip
+    """``allanflow summary``: the screen on stdout (and in ``out``), and the exit status; ``settings``:
+    session id -> its settings (for the sensors' datasheet values and gravity)."""
+    rows = collect(results_dir, sessions, {s: v.get("sensor", {}) for s, v in (settings or {}).items()})
+    text = render_text(rows, results_dir, fail_run_on)
+    print(text, end="")
+    if out:
+        Path(out).write_text(text, encoding="utf-8")
+    return exit_code(rows, fail_run_on)
