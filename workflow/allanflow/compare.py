@@ -63,6 +63,55 @@ def pooled(table: pl.DataFrame) -> dict[tuple[str, str, str], dict]:
     return out
 
 
+def ranking(table: pl.DataFrame, sensors_config: dict[str, dict] | None = None) -> list[dict]:
+    """Per sensor kind and term, the sensors ranked, quietest first, in engineers' units.
+
+    A sensor's value is the median over its sessions and axes of that kind which resolved the term,
+    its interval the span of their 95 % intervals, its repeatability the spread (max - min) / median of
+    the per-session medians. A sensor that resolved the term nowhere ranks after the others with its
+    largest upper bound ("< x"); a table where no sensor resolved the term says so.
+    """
+    from allanflow.headline import TERM_NAMES, engineer_unit, number
+    from allanflow.units import STANDARD_GRAVITY
+
+    sensors_config = sensors_config or {}
+    out = []
+    kinds = table.with_columns(
+        kind=pl.when(pl.col("axis").str.starts_with("a")).then(pl.lit("accel")).otherwise(pl.lit("gyro"))
+    )
+    for kind in ("accel", "gyro"):
+        for term in TERMS:
+            part = kinds.filter((pl.col("kind") == kind) & (pl.col("term") == term))
+            if part.height == 0:
+                continue
+            rows = []
+            for (sensor,), own in part.group_by(["sensor"], maintain_order=True):
+                gravity = float(sensors_config.get(sensor, {}).get("gravity", STANDARD_GRAVITY))
+                unit, factor = engineer_unit(term, kind, gravity)
+                sheet = ((sensors_config.get(sensor, {}).get("datasheet") or {}).get(kind) or {}).get(term)
+                resolved = own.filter(pl.col("identifiable"))
+                row = {"sensor": sensor, "unit": unit, "n_sessions": own["session"].n_unique(),
+                       "datasheet": f"{number(sheet)} {unit}" if sheet is not None else None}  # fmt: skip
+                if resolved.height:
+                    per_session = resolved.group_by("session").agg(pl.col("value").median())["value"].to_list()
+                    centre = statistics.median(resolved["value"].to_list())
+                    spread = (max(per_session) - min(per_session)) / statistics.median(per_session)
+                    row |= {"resolved": True, "key": centre * factor,
+                            "text": f"{number(centre * factor)} [{number(resolved['lo'].min() * factor)}, "
+                                    f"{number(resolved['hi'].max() * factor)}] {unit}",
+                            "repeatability": f"{spread * 100:.0f} % over {len(per_session)} sessions"
+                            if len(per_session) > 1 else "one session"}  # fmt: skip
+                else:
+                    bound = float(own["hi"].max()) * factor
+                    row |= {"resolved": False, "key": bound, "text": f"< {number(bound)} {unit}",
+                            "repeatability": "not resolved"}  # fmt: skip
+                rows.append(row)
+            rows.sort(key=lambda r: (not r["resolved"], r["key"]))
+            out.append({"kind": kind, "term": term, "name": TERM_NAMES[kind][term], "rows": rows,
+                        "any_resolved": any(r["resolved"] for r in rows)})  # fmt: skip
+    return out
+
+
 def verdicts(pool: dict) -> list[dict]:
     """Which sensor is lower per axis and term, by what factor, and whether the intervals separate."""
     sensors = sorted({k[0] for k in pool})
@@ -73,17 +122,27 @@ def verdicts(pool: dict) -> list[dict]:
                 pa, pb = pool.get((a, axis, term)), pool.get((b, axis, term))
                 if not pa or not pb:
                     continue
-                low, high = (a, b) if pa["value"] <= pb["value"] else (b, a)
+                if not pa["identifiable"] and not pb["identifiable"]:  # two bounds: neither is lower
+                    out.append({"axis": axis, "term": term, "lower": None, "higher": None, "factor": None,
+                                "separated": False, "unit": pa["unit"], "pair": (a, b), "low": pa, "high": pb})  # fmt: skip
+                    continue
+                low, high = (a, b) if _rank_value(pa) <= _rank_value(pb) else (b, a)
                 pl_, ph = pool[(low, axis, term)], pool[(high, axis, term)]
                 # the higher one must be resolved; the lower one may be only an upper bound below it
                 separated = ph["identifiable"] and pl_["hi"] < ph["lo"]
                 factor = ph["value"] / pl_["value"] if pl_["value"] > 0 else None
-                out.append({"axis": axis, "term": term, "lower": low, "higher": high, "factor": factor,
-                            "separated": bool(separated), "unit": pl_["unit"], "low": pl_, "high": ph})  # fmt: skip
+                out.append({"axis": axis, "term": term, "lower": low, "higher": high,
+                            "factor": factor if separated else None, "separated": bool(separated),
+                            "unit": pl_["unit"], "pair": (low, high), "low": pl_, "high": ph})  # fmt: skip
     return out
 
 
-def render(sessions: list[dict], table: pl.DataFrame, curves: dict) -> str:
+def _rank_value(pooled_term: dict) -> float:
+    """What orders two sensors: the median where resolved, the upper bound where not."""
+    return pooled_term["value"] if pooled_term["identifiable"] else pooled_term["hi"]
+
+
+def render(sessions: list[dict], table: pl.DataFrame, curves: dict, sensors_config: dict | None = None) -> str:
     pool = pooled(table)
     sensors = sorted({s["sensor"] for s in sessions})
     grid = [
@@ -98,6 +157,7 @@ def render(sessions: list[dict], table: pl.DataFrame, curves: dict) -> str:
         "terms": TERMS,
         "grid": grid,
         "verdicts": verdicts(pool),
+        "ranking": ranking(table, sensors_config),
         "overlay": data_uri(plots.overlay(curves, sensors)) if curves else None,
         "problems": [s for s in sessions if s["status"] != "pass"],
     }
@@ -127,4 +187,5 @@ def run(results_dir: str, session_ids: list[str], settings: dict[str, dict], htm
     Path(csv_out).parent.mkdir(parents=True, exist_ok=True)
     table.write_csv(csv_out, float_precision=6, float_scientific=True)
     ordered = {a: curves[a] for a in AXES if a in curves}
-    Path(html_out).write_text(render(sessions, table, ordered), encoding="utf-8")
+    sensors_config = {v["sensor_id"]: v.get("sensor", {}) for v in settings.values() if "sensor_id" in v}
+    Path(html_out).write_text(render(sessions, table, ordered, sensors_config), encoding="utf-8")

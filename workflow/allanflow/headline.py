@@ -78,3 +78,11 @@ def axis_headlines(noise: dict, sensor: dict, terms: tuple[str, ...] = HEADLINE_
         cells = [term_cell(fitted[t], t, kind, gravity, (sheet.get(kind) or {}).get(t)) for t in terms if t in fitted]
         rows.append({"axis": axis, "kind": kind, "cells": cells})
     return rows
+
+
+def status_reasons(qc: dict) -> list[str]:
+    """Why a session did not pass: its reasons, or for a warning without any, the checks that warned."""
+    reasons = list(qc.get("reasons") or [])
+    if qc.get("status") == "warn" and not reasons:
+        reasons = [f"{c['name']}: {c['detail']}" for c in qc.get("checks", []) if c.get("status") == "warn"]
+    return reasons

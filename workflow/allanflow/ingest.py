@@ -256,29 +256,10 @@ def _bee_rate(text: str) -> float | None:
     return float(match.group()) if match else None
 
 
-def _csv_layout(lines: list[str | None], sensor: dict, path: Path) -> tuple[Layout, int, set[int]]:
-    mapping: dict[str, str] = sensor.get("columns", {})
-    gravity = float(sensor.get("gravity", STANDARD_GRAVITY))
-    accel = accel_to_si(sensor.get("accel_unit", "m/s^2"), gravity)
-    gyro = gyro_to_si(sensor.get("gyro_unit", "rad/s"))
-    recognised: set[int] = set()
-    for i, s in _content_lines(lines, 200, recognised):
-        delimiter = next((d for d in (",", ";", "\t") if d in s), None)
-        names = [p.strip() for p in (s.split(delimiter) if delimiter else s.split())]
-        missing = [col for col in mapping.values() if col not in names]
-        if missing:
-            raise IngestError(f"{path}:{i + 1}: header lacks column(s) {', '.join(missing)} named in columns:")
-        roles = {}
-        for quantity, col in mapping.items():
-            if quantity == "t":
-                roles[col] = ("t", float(sensor.get("time_unit_s", 1.0)))
-            elif quantity == "temp":
-                roles[col] = ("temp_c", 1.0)
-            else:
-                roles[col] = (quantity, accel if quantity[0] == "a" else gyro)
-        time_unit = float(sensor.get("time_unit_s", 1.0)) if "t" in mapping else None
-        return Layout(names, roles, delimiter, time_unit_s=time_unit, header=s), i + 1, recognised | {i + 1}
-    raise IngestError(f"{path}: no header row found")
+def _csv_layout(lines: list[str | None], sensor: dict, path: Path) -> tuple[Layout, int, set[int], dict]:
+    from allanflow.csvformats import csv_layout
+
+    return csv_layout(lines, sensor, path, _content_lines)
 
 
 # --- entry point ----------------------------------------------------------------------------------
@@ -324,8 +305,9 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
         if bee["rate_hz_header"]:
             meta["rate_hz_header"] = bee["rate_hz_header"]
     else:
-        layout, first, recognised = _csv_layout(head, sensor, path)
-        meta |= {"dialect": "csv", "accel_unit_in": sensor.get("accel_unit", "m/s^2")}
+        layout, first, recognised, found = _csv_layout(head, sensor, path)
+        dialect = f"csv ({sensor['preset']} preset)" if sensor.get("preset") else "csv"
+        meta |= {"dialect": dialect, "accel_unit_in": sensor.get("accel_unit", "m/s^2"), "csv": found}
     assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects)
     assembler.feed(store, first, recognised)
     del store, data
@@ -525,10 +507,9 @@ def run(raw: str, settings: dict, samples_out: str, rejects_out: str) -> dict:
         meta = ingest_stream(raw, settings["sensor"], samples.write, lambda rows: rejects.write(rejects_frame(rows)))
     except IngestError as err:
         samples.abort()
-        rejects.abort()
+        rejects.close()  # the lines rejected before the file was judged unreadable stay accounted for
         meta = {"status": "fail", "reason": str(err), "session": settings["session"], "file": raw}
         write_table(samples_out, empty_samples(), meta)
-        rejects_frame([]).write_csv(rejects_out)
         return meta
     meta = {**meta, "status": "ok", "session": settings["session"]}
     samples.close(meta)

@@ -118,19 +118,23 @@ def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn) -> byt
         dev = part["adev"].to_numpy()
         lo = np.nan_to_num(part["adev_lo"].to_numpy(), nan=0.0)
         hi = np.nan_to_num(part["adev_hi"].to_numpy(), nan=0.0)
-        ax.errorbar(tau, dev, yerr=[np.maximum(dev - lo, 0) * (lo > 0), np.maximum(hi - dev, 0) * (hi > 0)],
-                    fmt="o", ms=2.5, color=OKABE_ITO[0], ecolor="#7aa6c9", lw=0.8, label="overlapping ADEV")  # fmt: skip
+        known = (lo > 0) & (hi > 0)
+        ax.fill_between(tau[known], lo[known], hi[known], color="#7aa6c9", alpha=0.35, lw=0, label="68 % bounds")
+        ax.plot(tau, dev, "o", ms=2.5, color=OKABE_ITO[0], label="overlapping ADEV")
+        ylim = (dev.min() / 3, dev.max() * 3)
         terms = noise_axes.get(axis)
         if terms:
             fine = np.geomspace(tau[0], tau[-1], 200)
             ax.loglog(fine, model_fn(fine, {t: terms[t]["value"] for t in TERMS}), color="black", lw=1.2, label="fit")
             for term in TERMS:
-                if terms[term]["value"] > 0:
+                if terms[term]["identifiable"] and terms[term]["value"] > 0:
                     ax.loglog(fine, term_fn(fine, term, terms[term]["value"]), ls=TERM_STYLE[term], lw=0.9,
-                              color="#555555" if terms[term]["identifiable"] else "#bbbbbb", label=term)  # fmt: skip
+                              color="#555555", label=term)  # fmt: skip
+            _bound_bands(ax, fine, terms, term_fn, ylim[0])
+            _mark_terms(ax, tau, dev, terms)
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_ylim(dev.min() / 3, dev.max() * 3)
+        ax.set_ylim(*ylim)
         ax.set_title(axis)
         ax.set_xlabel("τ [s]")
         ax.set_ylabel(f"σ(τ) [{UNIT[axis[0]]}]")
@@ -138,6 +142,27 @@ def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn) -> byt
         axs[k // cols, k % cols].axis("off")
     axs[0, 0].legend(fontsize=6, loc="lower left")
     return png(fig, gap_x=0.8, gap_y=0.8)
+
+
+def _bound_bands(ax, fine: np.ndarray, terms: dict, term_fn, floor: float) -> None:
+    """A term the record cannot resolve is a band: it lies somewhere below its 95 % upper bound's line."""
+    for term in TERMS:
+        c = terms[term]
+        if not c["identifiable"] and c["hi"] > 0:
+            top = term_fn(fine, term, c["hi"])
+            ax.fill_between(fine, np.full_like(fine, floor), top, color="#bbbbbb", alpha=0.18, lw=0)
+            ax.loglog(fine, top, ls=TERM_STYLE[term], lw=0.7, color="#aaaaaa", label=f"{term} < bound")
+
+
+def _mark_terms(ax, tau: np.ndarray, dev: np.ndarray, terms: dict) -> None:
+    """Where the headline terms are read: N at tau = 1 s, K at tau = 3 s (on their lines), B at the minimum."""
+    marks = [("N", 1.0, terms["N"]["value"]), ("K", 3.0, terms["K"]["value"])]
+    i = int(np.argmin(dev))
+    marks.append(("B", float(tau[i]), float(dev[i])))
+    for name, at, value in marks:
+        if value > 0 and tau[0] <= at <= tau[-1] and (name == "B" or terms[name]["identifiable"]):
+            ax.plot([at], [value], marker="D", ms=5, mfc="white", mec="#d55e00", mew=1.2, ls="none")
+            ax.annotate(name, (at, value), xytext=(4, 4), textcoords="offset points", fontsize=7, color="#d55e00")
 
 
 def residuals(allan: pl.DataFrame, noise_axes: dict, model_fn) -> bytes:

@@ -17,8 +17,9 @@ import polars as pl
 from allanflow import plots
 from allanflow.exports import kalibr_parameters
 from allanflow.fit import model_adev, term_adev
+from allanflow.headline import axis_headlines, kind_of, signed_cell, status_reasons, term_cell
 from allanflow.simulate import TERMS
-from allanflow.units import GYRO_DISPLAY_UNITS, STUDY_UNITS, datasheet_units
+from allanflow.units import GYRO_DISPLAY_UNITS, STANDARD_GRAVITY, STUDY_UNITS
 
 TEMPLATES = Path(__file__).parent / "templates"
 
@@ -50,15 +51,15 @@ def data_uri(png: bytes) -> str:
     return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
-def coefficient_rows(noise_axes: dict) -> list[dict]:
-    """Rows of the coefficient table: SI with interval, the study's units, datasheet units."""
+def coefficient_rows(noise_axes: dict, sensor: dict | None = None) -> list[dict]:
+    """Rows of the coefficient table: SI with interval, the study's units, engineers' units."""
+    gravity = float((sensor or {}).get("gravity", STANDARD_GRAVITY))
     rows = []
     for axis, terms in noise_axes.items():
         accel = axis.startswith("a")
         for term in TERMS:
             c = terms[term]
             study_unit, study_factor = (STUDY_UNITS if accel else GYRO_DISPLAY_UNITS)[term]
-            sheet = datasheet_units(term, accel)
             rows.append(
                 {
                     "axis": axis,
@@ -71,8 +72,7 @@ def coefficient_rows(noise_axes: dict) -> list[dict]:
                     "study": c["value"] * study_factor,
                     "study_hi": c["hi"] * study_factor,
                     "study_unit": study_unit,
-                    "sheet": c["value"] * sheet[1] if sheet else None,
-                    "sheet_unit": sheet[0] if sheet else "",
+                    "engineer": term_cell(c, term, kind_of(axis), gravity)["text"],
                 }
             )
     return rows
@@ -89,10 +89,12 @@ def method_rows(noise: dict) -> list[dict]:
                 {
                     "axis": axis,
                     "term": term,
-                    "ieee": terms[term]["value"],
+                    "ieee": f"{terms[term]['value']:.3g}"
+                    if terms[term]["identifiable"]
+                    else f"< {terms[term]['hi']:.3g}",
                     "slopes": methods.get("slopes", {}).get(axis, {}).get(term),
-                    "paper_si": paper.get("consistent_si", {}).get(term),
-                    "paper_study": paper.get("study_units", {}).get(term),
+                    "paper_si": signed_cell(paper.get("consistent_si", {}).get(term)),
+                    "paper_study": signed_cell(paper.get("study_units", {}).get(term)),
                     "study_unit": STUDY_UNITS[term][0] if axis.startswith("a") else "(SI)",
                 }
             )
@@ -147,10 +149,14 @@ def render_session(
         "ingest": identity,
         "noise": noise,
         "figures": figures(samples, qc, allan, noise),
-        "coefficients": coefficient_rows(noise.get("axes", {})),
+        "coefficients": coefficient_rows(noise.get("axes", {}), settings["sensor"]),
         "methods": method_rows(noise),
         "kalibr": [p for p in kalibr_parameters(noise) if p["value"] is not None],
         "rejects": reject_summary(rejects),
+        "headline": axis_headlines(noise, settings["sensor"]),
+        "reasons": status_reasons(qc),
+        "flagged_checks": [c for c in qc.get("checks", []) if c["status"] != "pass"],
+        "passed_checks": [c for c in qc.get("checks", []) if c["status"] == "pass"],
         "n_rejects": rejects.height,
         "kept_s": (qc["n_samples"] / qc["rate_hz"]) if qc.get("rate_hz") else None,
     }

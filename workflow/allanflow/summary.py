@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from allanflow.headline import axis_headlines
+from allanflow.headline import axis_headlines, status_reasons
 
 FAIL_RUN_ON = ("fail", "warn", "never")
 STATUS_RANK = {"pass": 0, "warn": 1, "fail": 2}
@@ -29,9 +29,7 @@ def session_summary(results_dir: str | Path, session: str, sensor: dict | None =
         noise = json.loads((folder / "noise.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         noise = {}
-    reasons = list(qc.get("reasons") or [])
-    if qc.get("status") == "warn" and not reasons:
-        reasons = [f"{c['name']}: {c['detail']}" for c in qc.get("checks", []) if c.get("status") == "warn"]
+    reasons = status_reasons(qc)
     report = folder / "report.html"
     return {"session": session, "sensor": qc.get("sensor"), "status": qc.get("status", "fail"), "reasons": reasons,
             "axes": axis_headlines(noise, sensor or {}, ("N", "B")),

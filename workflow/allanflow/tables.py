@@ -9,8 +9,10 @@ separated, prefixed lines, non-UTF-8 text) go through the per-line classifier en
 
 from __future__ import annotations
 
+import csv
 import gzip
 import re
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -224,6 +226,10 @@ class Layout:
     time_unit_s: float | None = None  # factor of the time column, None when there is none
     header: str | None = None  # the header line text, to recognise repeats
     host_time: bool = False  # every data line starts with a host timestamp (HOST_STAMP)
+    quoted: bool = False  # fields may be in double quotes (read with Python's CSV reader)
+    decimal_comma: bool = False  # values are written 0,123 (the delimiter is then ; or tab)
+    time_origin: int = 0  # an integer subtracted from an integer time column before it becomes a float
+    # (nanoseconds since the epoch have 256 ns steps as floats; their offset from the first stamp is exact)
 
     @property
     def quantities(self) -> list[str]:
@@ -235,7 +241,11 @@ def split_fields(text: str, layout: Layout) -> list[str]:
     body = body.strip()
     if layout.delimiter is None:
         return [p for p in _SPLIT_ANY.split(body) if p]
-    return [p.strip() for p in body.split(layout.delimiter)]
+    if layout.quoted and '"' in body:
+        parts = [p.strip() for p in next(csv.reader([body], delimiter=layout.delimiter))]
+    else:
+        parts = [p.strip() for p in body.split(layout.delimiter)]
+    return [p.replace(",", ".") for p in parts] if layout.decimal_comma else parts
 
 
 @dataclass
@@ -283,10 +293,17 @@ def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]
         token = parts[index[name]]
         if not NUMBER.match(token):
             return ("reject", f"field {name!r} is not a number: {token[:20]!r}", printable(text))
-        values[quantity] = float(token)
+        values[quantity] = _time_value(token, layout) if quantity == "t" else float(token)
     if host_t is not None:
         values["host_t"] = host_t
     return ("sample", values, full)
+
+
+def _time_value(token: str, layout: Layout) -> float:
+    """A time field as a float, exact for an integer stamp far from zero (see Layout.time_origin)."""
+    if layout.time_origin and token.lstrip("+-").isdigit():
+        return float(int(token) - layout.time_origin)
+    return float(token) - layout.time_origin
 
 
 DUPLICATE = "duplicate of the previous line"
@@ -348,9 +365,12 @@ def parse_table(store: LineStore, first: int, layout: Layout) -> Parsed:
         return parse_lines(store, rows, layout)
     names = [role_of.get(j, f"f{j}") for j in range(n_fields)] + ["extra"]
     schema = {name: (pl.Float64 if j in role_of else pl.Utf8) for j, name in enumerate(names[:-1])} | {"extra": pl.Utf8}
+    if layout.time_origin and "t" in schema:
+        schema["t"] = pl.Int64  # exact; the float comes after the origin is taken off
     try:
-        frame = pl.read_csv(
-            store.data, has_header=False, separator=layout.delimiter, quote_char=None, skip_rows=first,
+        frame = _read_delimited(
+            store.data, has_header=False, separator=layout.delimiter, skip_rows=first,
+            quote_char='"' if layout.quoted else None, decimal_comma=layout.decimal_comma,
             schema=schema, truncate_ragged_lines=True, encoding="utf8-lossy", ignore_errors=True,
             missing_columns="insert", extra_columns="ignore", columns=sorted({*role_of, n_fields - 1, n_fields}),
         )  # fmt: skip
@@ -358,6 +378,8 @@ def parse_table(store: LineStore, first: int, layout: Layout) -> Parsed:
         frame = None
     if frame is None or frame.height != len(rows):  # polars saw the lines differently: trust the slow path
         return parse_lines(store, rows, layout)
+    if layout.time_origin and "t" in frame.columns:
+        frame = frame.with_columns((pl.col("t") - layout.time_origin).cast(pl.Float64))
     quantities = layout.quantities
     clean = pl.all_horizontal([pl.col(q).is_finite() for q in quantities]).fill_null(False)
     ok = frame.select(clean & pl.col("extra").is_null() & pl.col(names[n_fields - 1]).is_not_null()).to_series()
@@ -378,6 +400,13 @@ def parse_table(store: LineStore, first: int, layout: Layout) -> Parsed:
         at = pl.Series(np.searchsorted(lines, slow.lines))
         kept = kept.with_columns(kept[q].scatter(at, slow.cols[q]) for q in quantities)
     return Parsed({q: kept[q] for q in quantities}, lines, slow.rejects, slow.recognised, slow.resets)
+
+
+def _read_delimited(data: bytes, **options) -> pl.DataFrame:
+    """polars' CSV reader, quiet: on an unbalanced quote it warns, and the caller's row count decides."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return pl.read_csv(data, **options)
 
 
 def _duplicates(store: LineStore, frame: pl.DataFrame, ok: np.ndarray, first: int, layout: Layout) -> np.ndarray:

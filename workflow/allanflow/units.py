@@ -52,11 +52,3 @@ GYRO_DISPLAY_UNITS = {
     "K": ("deg/h/√h", RAD_TO_DEG * 3600.0 * 60.0),
     "R": ("deg/h²", RAD_TO_DEG * 3600.0**2),
 }
-
-
-def datasheet_units(term: str, accel: bool, gravity: float = STANDARD_GRAVITY) -> tuple[str, float] | None:
-    """Datasheet unit and factor from SI: noise density ug/sqrt(Hz) and bias instability ug (accel),
-    deg/s/sqrt(Hz) and deg/h (gyro); None for the other terms."""
-    if accel:
-        return {"N": ("µg/√Hz", 1e6 / gravity), "B": ("µg", 1e6 / gravity)}.get(term)
-    return {"N": ("deg/s/√Hz", RAD_TO_DEG), "B": ("deg/h", RAD_TO_DEG * 3600.0)}.get(term)
