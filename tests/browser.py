@@ -27,6 +27,20 @@ FLAGS = [
 ]
 
 
+# every text node whose box lies wholly inside the viewport, in document order, one per line
+FIRST_SCREEN_TEXT = """(() => {
+  const seen = [], walker = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
+  while (walker.nextNode()) {
+    const range = document.createRange();
+    range.selectNodeContents(walker.currentNode);
+    const box = range.getBoundingClientRect();
+    if (box.height > 0 && box.top >= 0 && box.bottom <= window.innerHeight && box.right <= window.innerWidth)
+      seen.push(walker.currentNode.textContent.trim());
+  }
+  return seen.join("\\n");
+})()"""
+
+
 def chromium_path() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -36,6 +50,7 @@ class PageVisit:
     console_errors: list[str] = field(default_factory=list)
     requests: list[str] = field(default_factory=list)
     text: str = ""
+    first_screen: str = ""  # the text drawn inside the viewport before any scrolling
     screenshot: bytes = b""
 
 
@@ -87,6 +102,9 @@ class Browser:
         visit = PageVisit()
         visit.text = self.send(
             "Runtime.evaluate", {"expression": "document.body.innerText", "returnByValue": True}, session
+        )["result"]["value"]
+        visit.first_screen = self.send(
+            "Runtime.evaluate", {"expression": FIRST_SCREEN_TEXT, "returnByValue": True}, session
         )["result"]["value"]
         shot = self.send("Page.captureScreenshot", {"format": "png"}, session)
         visit.screenshot = base64.b64decode(shot["data"])

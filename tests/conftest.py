@@ -35,6 +35,10 @@ SESSION_FILES = [
     "allan.parquet",
     "noise.json",
     "kalibr_imu.yaml",
+    "openvins_imu.yaml",
+    "vins_imu.yaml",
+    "orbslam3_imu.yaml",
+    "discrete_noise.json",
     "report.html",
 ]
 

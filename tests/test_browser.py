@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from allanflow.headline import axis_headlines
 from browser import Browser, chromium_path
 
 pytestmark = [pytest.mark.browser]
@@ -48,3 +49,29 @@ def test_comparison_page_shows_every_session(browser, results):
     assert "Which sensor is quieter" in visit.text
     qc = json.loads((results / "m1" / "qc.json").read_text())
     assert qc["status"] in visit.text
+
+
+def test_first_screen_of_a_session_page_holds_the_answer(browser, results, built):
+    """At 1280x800, before scrolling: the status and every axis' N and B with their intervals (or bounds)
+    in datasheet units."""
+    for session in ("m1", "b1"):
+        visit = browser.visit(results / session / "report.html", width=1280, height=800)
+        qc = json.loads((results / session / "qc.json").read_text())
+        noise = json.loads((results / session / "noise.json").read_text())
+        first = visit.first_screen
+        assert qc["status"] in first.splitlines()
+        rows = axis_headlines(noise, {})
+        assert {r["axis"] for r in rows} == set(noise["axes"]) and len(rows) >= 3
+        for row in rows:
+            for cell in row["cells"]:
+                if cell["term"] in ("N", "B"):
+                    assert cell["text"] in first, (session, row["axis"], cell["text"])
+                    assert "[" in cell["text"] or cell["text"].startswith("< ")
+                    assert cell["unit"] in ("µg/√Hz", "µg", "deg/s/√Hz", "deg/h")
+        (built / f"{session}-first-screen.png").write_bytes(visit.screenshot)
+
+
+def test_comparison_page_leads_with_the_ranking(browser, results):
+    visit = browser.visit(results / "comparison" / "report.html", width=1280, height=800)
+    assert "Ranking per noise term" in visit.first_screen
+    assert "accel N · noise density (velocity random walk)" in visit.first_screen

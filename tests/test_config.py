@@ -52,3 +52,25 @@ def test_good_config_and_settings(repo, monkeypatch):
     validate(GOOD)
     settings = session_settings(GOOD, "s1")
     assert settings["warmup"] == "auto" and settings["taus"] == 10 and settings["sensor"]["format"] == "mpu6050-serial"
+
+
+def test_session_settings_carry_min_kept_s_rostopic_and_export(repo):
+    cfg = copy.deepcopy(GOOD)
+    cfg["qc"] = {"min_kept_s": 900, "gap_factor": 3}
+    cfg["sessions"]["s1"] |= {"min_kept_s": 120, "rostopic": "/bench/imu"}
+    cfg["export"] = {"inflate_noise": 10}
+    cfg["fail_run_on"] = "warn"
+    validate(cfg, base_dir=repo)
+    settings = session_settings(cfg, "s1")
+    assert settings["qc"] == {"min_kept_s": 120, "gap_factor": 3} and cfg["qc"]["min_kept_s"] == 900
+    assert settings["rostopic"] == "/bench/imu" and settings["export"] == {"inflate_noise": 10}
+    assert session_settings(GOOD, "s1")["rostopic"] == "/imu0"
+
+
+def test_csv_preset_replaces_columns_and_is_csv_only(repo):
+    cfg = copy.deepcopy(GOOD)
+    cfg["sensors"]["phone"] = {"format": "csv", "preset": "phyphox", "datasheet": {"accel": {"N": 150}}}
+    validate(cfg, base_dir=repo)
+    cfg["sensors"]["mpu"]["preset"] = "arduino"
+    with pytest.raises(ConfigError, match=r"sensors\.mpu\.preset: only for format csv"):
+        validate(cfg, base_dir=repo)

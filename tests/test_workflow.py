@@ -9,7 +9,7 @@ import subprocess
 import polars as pl
 import pytest
 import yaml
-from allanflow.simulate import PROFILES
+from allanflow.simulate import PROFILES, simulate_session, write_mpu6050_log
 from conftest import SESSION_FILES, make_project, scheduled, snakemake
 
 
@@ -59,19 +59,36 @@ def test_new_session_schedules_only_its_jobs_and_the_comparison(built, tmp_path)
     config["sessions"]["m3"] = {"sensor": "mpu", "raw": "raw/m3.log"}
     (root / "config.yaml").write_text(yaml.safe_dump(config, allow_unicode=True))
     counts = scheduled(snakemake(root, "-n"))
-    assert counts == {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "report": 1, "compare": 1, "all": 1}
+    assert counts == {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "export": 1, "report": 1,
+                      "compare": 1, "all": 1}  # fmt: skip
 
 
-def test_broken_raw_file_fails_its_session_only(built, tmp_path):
+def test_failed_session_fails_the_run_and_the_summary_says_why(built, tmp_path):
+    """A broken log beside good ones: every session completes, the end-of-run screen names the failed
+    one and its reason, the exit status is non-zero (fail_run_on: fail); a 5-minute record runs with its
+    own min_kept_s: 120."""
     root = tmp_path / "broken"
     shutil.copytree(built, root, symlinks=True)
     shutil.rmtree(root / "results")
     (root / "raw" / "m2.log").write_bytes(b"\x00\x01garbage" * 1000)
+    write_mpu6050_log(root / "raw" / "short.log", simulate_session(PROFILES["mpu6050"], 300, 5.0, seed=4), seed=4)
+    config = yaml.safe_load((root / "config.yaml").read_text())
+    config["sessions"]["short"] = {"sensor": "mpu", "raw": "raw/short.log", "warmup": 30, "min_kept_s": 120}
+    (root / "config.yaml").write_text(yaml.safe_dump(config, allow_unicode=True))
     result = snakemake(root)
-    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.returncode == 1, result.stderr[-2000:]
     qc = json.loads((root / "results" / "m2" / "qc.json").read_text())
     assert qc["status"] == "fail" and "raw/m2.log" in qc["reasons"][0]
-    assert json.loads((root / "results" / "m1" / "qc.json").read_text())["status"] != "fail"
+    screen = result.stdout
+    assert "m2               FAIL" in screen and f"why: {qc['reasons'][0]}" in screen
+    assert "exit status 1 (fail_run_on: fail)" in screen
+    for session in ("m1", "b1"):  # the other sessions: complete and unchanged
+        for name in SESSION_FILES:
+            assert (root / "results" / session / name).read_bytes() == (built / "results" / session / name).read_bytes()
+    short = json.loads((root / "results" / "short" / "qc.json").read_text())
+    assert short["status"] != "fail", short["reasons"]
+    assert json.loads((root / "results" / "short" / "noise.json").read_text())["axes"]["az"]["N"]["value"] > 0
+    assert "short" in screen and "results/short/report.html" in screen
     comparison = (root / "results" / "comparison" / "report.html").read_text()
     assert "m2" in comparison and "fail" in comparison
 

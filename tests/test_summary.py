@@ -1,0 +1,49 @@
+"""Summary: the end-of-run screen and the exit status that fail_run_on sets."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from allanflow.summary import collect, exit_code, render_text
+
+
+def session_files(root, session, status, reasons=(), axes=None):
+    folder = root / session
+    folder.mkdir(parents=True)
+    qc = {"session": session, "sensor": "mpu", "status": status, "reasons": list(reasons), "checks": []}
+    (folder / "qc.json").write_text(json.dumps(qc))
+    (folder / "noise.json").write_text(json.dumps({"status": "ok", "axes": axes or {}}))
+    (folder / "report.html").write_text("<html></html>")
+
+
+N = {"value": 4e-3, "lo": 3.9e-3, "hi": 4.1e-3, "identifiable": True}
+B = {"value": 0.0, "lo": 0.0, "hi": 2e-4, "identifiable": False}
+
+
+@pytest.fixture
+def results(tmp_path):
+    session_files(tmp_path, "good", "pass", axes={"ax": {"N": N, "B": B}})
+    session_files(tmp_path, "odd", "warn", ["gaps: 3 gaps"])
+    session_files(tmp_path, "bad", "fail", ["raw/bad.log: file is empty"])
+    return tmp_path
+
+
+def test_exit_status_follows_fail_run_on(results):
+    rows = collect(results, ["good", "odd", "bad"])
+    assert exit_code(rows, "fail") == 1 and exit_code(rows, "warn") == 1 and exit_code(rows, "never") == 0
+    without_failure = [r for r in rows if r["session"] != "bad"]
+    assert exit_code(without_failure, "fail") == 0 and exit_code(without_failure, "warn") == 1
+    with pytest.raises(ValueError, match="fail_run_on"):
+        exit_code(rows, "sometimes")
+
+
+def test_screen_names_status_reason_headline_and_report(results):
+    rows = collect(results, ["good", "bad", "missing"])
+    text = render_text(rows, results, "fail")
+    assert "3 sessions: 1 pass, 0 warn, 2 fail" in text
+    assert "why: raw/bad.log: file is empty" in text
+    assert "ax: N 408 [398, 418] µg/√Hz   B < 20.4 µg" in text  # engineers' units, a bound as "< x"
+    assert str(results / "good" / "report.html") in text
+    assert "missing          FAIL" in text and "incomplete" in text
+    assert text.rstrip().endswith("exit status 1 (fail_run_on: fail)")
