@@ -6,6 +6,9 @@ sensors:
     format: mpu6050-serial
     accel_range_g: 2
     gyro_range_dps: 250
+    datasheet:              # InvenSense PS-MPU-6000A: accel noise PSD, gyro rate noise spectral density
+      accel: {N: 400}       # µg/√Hz
+      gyro: {N: 0.005}      # deg/s/√Hz
   a302ex:
     model: Beetech A302EX (BeeData export)
     format: beedata

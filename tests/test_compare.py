@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from allanflow.compare import noise_table, pooled, verdicts
+from allanflow.compare import noise_table, pooled, ranking, verdicts
 
 
 def noise(session: str, sensor: str, n: tuple[float, float, float], identifiable: bool = True) -> dict:
@@ -32,6 +32,27 @@ def test_an_upper_bound_below_a_resolved_value_separates():
         [noise("a1", "cheap", (4e-3, 3.9e-3, 4.1e-3)), noise("b1", "good", (0.0, 0.0, 1e-4), identifiable=False)]
     )
     assert verdicts(pooled(table))[0]["separated"]
+
+
+def test_two_bounds_are_never_lower_or_higher():
+    table = noise_table([noise("a1", "x", (0.0, 0.0, 1e-4), False), noise("b1", "y", (0.0, 0.0, 2e-3), False)])
+    (verdict,) = verdicts(pooled(table))
+    assert verdict["lower"] is None and verdict["higher"] is None and verdict["factor"] is None
+    assert not verdict["separated"] and set(verdict["pair"]) == {"x", "y"}
+
+
+def test_ranking_orders_resolved_medians_first_then_bounds_in_datasheet_units():
+    g = 9.80665
+    table = noise_table([
+        noise("a1", "cheap", (400e-6 * g, 390e-6 * g, 410e-6 * g)), noise("a2", "cheap", (440e-6 * g, 430e-6 * g, 450e-6 * g)),
+        noise("b1", "good", (30e-6 * g, 29e-6 * g, 31e-6 * g)), noise("c1", "odd", (0.0, 0.0, 10e-6 * g), False),
+    ])  # fmt: skip
+    (accel_n,) = [r for r in ranking(table, {"cheap": {"datasheet": {"accel": {"N": 400}}}}) if r["term"] == "N"]
+    assert [row["sensor"] for row in accel_n["rows"]] == ["good", "cheap", "odd"]  # a bound ranks last
+    cheap = accel_n["rows"][1]
+    assert cheap["text"] == "420 [390, 450] µg/√Hz" and cheap["datasheet"] == "400 µg/√Hz"
+    assert cheap["repeatability"] == "10 % over 2 sessions"
+    assert accel_n["rows"][2]["text"] == "< 10 µg/√Hz" and accel_n["rows"][2]["repeatability"] == "not resolved"
 
 
 def test_repeatability_spread_uses_only_sessions_that_identified_the_term():

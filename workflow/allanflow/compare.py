@@ -99,7 +99,7 @@ def ranking(table: pl.DataFrame, sensors_config: dict[str, dict] | None = None) 
                     row |= {"resolved": True, "key": centre * factor,
                             "text": f"{number(centre * factor)} [{number(resolved['lo'].min() * factor)}, "
                                     f"{number(resolved['hi'].max() * factor)}] {unit}",
-                            "repeatability": f"{spread * 100:.0f} % over {len(per_session)} sessions"
+                            "repeatability": f"{number(spread * 100, 2)} % over {len(per_session)} sessions"
                             if len(per_session) > 1 else "one session"}  # fmt: skip
                 else:
                     bound = float(own["hi"].max()) * factor
