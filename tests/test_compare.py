@@ -51,7 +51,7 @@ def test_ranking_orders_resolved_medians_first_then_bounds_in_datasheet_units():
     assert [row["sensor"] for row in accel_n["rows"]] == ["good", "cheap", "odd"]  # a bound ranks last
     cheap = accel_n["rows"][1]
     assert cheap["text"] == "420 [390, 450] µg/√Hz" and cheap["datasheet"] == "400 µg/√Hz"
-    assert cheap["repeatability"] == "10 % over 2 sessions"
+    assert cheap["repeatability"] == "9.5 % over 2 sessions"  # (440 - 400) / 420
     assert accel_n["rows"][2]["text"] == "< 10 µg/√Hz" and accel_n["rows"][2]["repeatability"] == "not resolved"
 
 
