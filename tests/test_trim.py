@@ -103,3 +103,22 @@ def test_kept_table_is_the_same_read_in_pieces_and_from_parquet(tmp_path, rows):
     source = ColumnTable(tmp_path / "s.parquet")
     kept, _ = plan_trim(source, checks, 100)
     assert pl.concat(list(kept_chunks(source, kept, rows=rows))).equals(whole)
+
+
+@pytest.mark.parametrize(("min_kept_s", "failed"), [(None, True), (120, False)])
+def test_short_record_fails_on_min_kept_s_and_the_reason_says_how_to_change_it(tmp_path, min_kept_s, failed):
+    from allanflow import checks, ingest
+    from allanflow import trim as trim_stage
+    from allanflow.simulate import simulate_session, write_mpu6050_log
+
+    raw = write_mpu6050_log(tmp_path / "short.log", simulate_session(PROFILES["mpu6050"], 300, 5.0, seed=4), seed=4)
+    settings = {"session": "short", "sensor_id": "mpu", "warmup": 30, "sensor": {"format": "mpu6050-serial"},
+                "qc": {} if min_kept_s is None else {"min_kept_s": min_kept_s}}  # fmt: skip
+    paths = {name: str(tmp_path / name) for name in ("s.parquet", "r.csv", "c.json", "t.parquet", "qc.json")}
+    ingest.run(str(raw), settings, paths["s.parquet"], paths["r.csv"])
+    checks.run(paths["s.parquet"], settings, paths["c.json"])
+    qc = trim_stage.run(paths["s.parquet"], paths["c.json"], settings, paths["t.parquet"], paths["qc.json"])
+    kept = next(c for c in qc["checks"] if c["name"] == "kept_duration")
+    assert (kept["status"] == "fail") == failed
+    if failed:
+        assert "set sessions.<id>.min_kept_s or qc.min_kept_s" in kept["detail"] and "600 s needed" in kept["detail"]
