@@ -132,6 +132,7 @@ def kalibr_yaml(noise: dict, terms: EstimatorTerms) -> str:
     return "\n".join(lines) + "\n"
 
 
+FRAGMENT = "# the IMU lines of the tool's settings file: merge them into yours, which holds the camera's"
 IDENTITY4 = ["[1.0, 0.0, 0.0, 0.0]", "[0.0, 1.0, 0.0, 0.0]", "[0.0, 0.0, 1.0, 0.0]", "[0.0, 0.0, 0.0, 1.0]"]
 IDENTITY3 = ["[1.0, 0.0, 0.0]", "[0.0, 1.0, 0.0]", "[0.0, 0.0, 1.0]"]
 
@@ -151,7 +152,12 @@ def openvins_yaml(noise: dict, terms: EstimatorTerms) -> str:
 
 def vins_yaml(noise: dict, terms: EstimatorTerms, gravity: float) -> str:
     """The IMU block of a VINS-Mono/VINS-Fusion config (read with OpenCV's FileStorage)."""
-    lines = ["%YAML:1.0", *_header("VINS-Mono/Fusion", noise, terms), f"imu_topic: {json.dumps(terms.rostopic)}"]
+    lines = [
+        "%YAML:1.0",
+        *_header("VINS-Mono/Fusion", noise, terms),
+        FRAGMENT,
+        f"imu_topic: {json.dumps(terms.rostopic)}",
+    ]
     for key, value, source in (("acc_n", terms.accel_noise, "accelerometer_noise_density"),
                                ("gyr_n", terms.gyro_noise, "gyroscope_noise_density"),
                                ("acc_w", terms.accel_walk, "accelerometer_random_walk"),
@@ -163,7 +169,7 @@ def vins_yaml(noise: dict, terms: EstimatorTerms, gravity: float) -> str:
 
 def orbslam3_yaml(noise: dict, terms: EstimatorTerms) -> str:
     """ORB-SLAM3's ``IMU.*`` settings (OpenCV FileStorage YAML; every value a real, as its reader demands)."""
-    lines = ["%YAML:1.0", *_header("ORB-SLAM3", noise, terms)]
+    lines = ["%YAML:1.0", *_header("ORB-SLAM3", noise, terms), FRAGMENT + " (IMU.T_b_c1 comes from your calibration)"]
     for key, value, source in (("IMU.NoiseGyro", terms.gyro_noise, "gyroscope_noise_density"),
                                ("IMU.NoiseAcc", terms.accel_noise, "accelerometer_noise_density"),
                                ("IMU.GyroWalk", terms.gyro_walk, "gyroscope_random_walk"),
