@@ -47,3 +47,11 @@ def test_screen_names_status_reason_headline_and_report(results):
     assert str(results / "good" / "report.html") in text
     assert "missing          FAIL" in text and "incomplete" in text
     assert text.rstrip().endswith("exit status 1 (fail_run_on: fail)")
+
+
+def test_cli_summary_sets_the_exit_status(results, capsys):
+    from allanflow.cli import main
+
+    assert main(["summary", "--results", str(results), "--sessions", "good", "odd", "--fail-run-on", "fail"]) == 0
+    assert main(["summary", "--results", str(results), "--sessions", "good", "odd", "--fail-run-on", "warn"]) == 1
+    assert "odd              WARN" in capsys.readouterr().out
