@@ -143,6 +143,8 @@ def write_failed_outputs(args, reason: str) -> bool:
 
 
 def parser() -> argparse.ArgumentParser:
+    from allanflow.summary import FAIL_RUN_ON
+
     p = argparse.ArgumentParser(prog="allanflow", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"allanflow {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
@@ -194,7 +196,7 @@ def parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_summary)
     s.add_argument("--results", required=True)
     s.add_argument("--sessions", required=True, nargs="+")
-    s.add_argument("--fail-run-on", choices=["fail", "warn", "never"], default="fail")
+    s.add_argument("--fail-run-on", choices=FAIL_RUN_ON, default="fail")
     s.add_argument("--out", help="also write the summary here (text)")
     s.add_argument("--settings", type=_settings, help="JSON: session id -> settings (datasheet values, gravity)")
     s = sub.add_parser("simulate", help="seeded static recordings with given noise terms (or the demo raw/ files)")
