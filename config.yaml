@@ -9,6 +9,9 @@ sensors:
     accel_range_g: 2
     gyro_range_dps: 250
     study: MPU6050          # set beside the study's Table 2 rows of this sensor
+    datasheet:              # InvenSense PS-MPU-6000A: accel noise PSD, gyro rate noise spectral density
+      accel: {N: 400}       # µg/√Hz
+      gyro: {N: 0.005}      # deg/s/√Hz
   a302ex:
     model: Beetech A302EX (BeeData export)
     format: beedata

@@ -52,8 +52,24 @@ def cmd_allan(a) -> None:
 def cmd_fit(a) -> None:
     from allanflow import fit
 
-    noise = fit.run(a.allan, a.qc, a.settings, a.noise, a.kalibr)
+    noise = fit.run(a.allan, a.qc, a.settings, a.noise)
     log.info("fit: %s", noise["status"])
+
+
+def cmd_export(a) -> None:
+    from allanflow import exports
+
+    for path in exports.run(a.noise, a.qc, a.settings, a.out_dir):
+        log.info("export: %s", path)
+
+
+def cmd_summary(a) -> int:
+    from allanflow import config, summary
+
+    cfg = config.resolved(config.load(a.config))
+    sessions = sorted(cfg["sessions"])
+    sensors = {s: cfg["sensors"][cfg["sessions"][s]["sensor"]] for s in sessions}
+    return summary.run(a.results, sessions, a.fail_run_on or cfg["fail_run_on"], a.out, sensors)
 
 
 def cmd_report(a) -> None:
@@ -159,7 +175,7 @@ def write_failed_outputs(args, reason: str) -> bool:
     elif stage == "fit":
         from allanflow.fit import write_failed
 
-        write_failed(args.settings, reason, args.noise, args.kalibr, stage="fit")
+        write_failed(args.settings, reason, args.noise, stage="fit")
     else:
         return False
     return True
@@ -195,6 +211,8 @@ SETTINGS_HELP = "JSON object: the stage's slice of the config (allanflow.config.
 
 
 def parser() -> argparse.ArgumentParser:
+    from allanflow.summary import FAIL_RUN_ON
+
     p = argparse.ArgumentParser(
         prog="allanflow",
         description=__doc__.splitlines()[0],
@@ -228,9 +246,12 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--kinds-out", nargs="*", default=[], metavar="PATH",
                    help="allan_<kind>.parquet to write, one per kind in the settings, in their order")  # fmt: skip
     s.add_argument("--threads", type=int, default=1, help="threads for the Allan kernels (default 1)")
-    stage("fit", cmd_fit, "allan.parquet -> noise.json + kalibr_imu.yaml",
+    stage("fit", cmd_fit, "allan.parquet -> noise.json",
           ("allan", "allan.parquet of the session (input)"), qc_in, settings,
-          ("noise", "noise.json to write"), ("kalibr", "kalibr_imu.yaml to write"))  # fmt: skip
+          ("noise", "noise.json to write"))  # fmt: skip
+    stage("export", cmd_export, "noise.json -> Kalibr, OpenVINS, VINS, ORB-SLAM3 and discrete-time files",
+          ("noise", "noise.json of the session (input)"), qc_in, settings,
+          ("out-dir", "the session's folder, where the five files are written"))  # fmt: skip
     stage("report", cmd_report, "a session's outputs -> report.html", settings, samples_in,
           ("rejects", "rejects.csv of the session (input)"), qc_in,
           ("allan", "allan.parquet of the session (input)"), ("noise", "noise.json of the session (input)"),
@@ -238,6 +259,14 @@ def parser() -> argparse.ArgumentParser:
     stage("compare", cmd_compare, "all sessions -> comparison report.html + noise_table.csv",
           ("inputs", "JSON file listing each session's id, label, qc.json, noise.json and allan.parquet"),
           ("html", "comparison report.html to write"), ("csv", "noise_table.csv to write"))  # fmt: skip
+    s = sub.add_parser(
+        "summary", help="each session's status, reasons, headline N and B; exit 1 when fail_run_on says so"
+    )
+    s.set_defaults(func=cmd_summary)
+    s.add_argument("--config", default="config.yaml", help="the config file (default config.yaml)")
+    s.add_argument("--results", default="results", help="the results folder (default results)")
+    s.add_argument("--fail-run-on", choices=FAIL_RUN_ON, help="override the config's fail_run_on")
+    s.add_argument("--out", help="also write the summary here (text)")
     s = sub.add_parser("simulate", help="seeded static recordings with given noise terms (or the demo raw/ files)")
     s.set_defaults(func=cmd_simulate)
     s.add_argument("--demo", metavar="DIR", help="write the demo recordings (the study's experiment) into DIR")
@@ -274,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     from allanflow.errors import ConfigError, InputError
 
     try:
-        args.func(args)
+        code = args.func(args)
     except ConfigError as err:
         remove_partials(args)
         print(f"allanflow: {err}", file=sys.stderr)
@@ -296,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     except BaseException:  # interrupted (Ctrl-C, SIGTERM from Snakemake): leave nothing half-written
         remove_partials(args)
         raise
-    return 0
+    return code or 0
 
 
 if __name__ == "__main__":

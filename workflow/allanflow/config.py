@@ -23,8 +23,8 @@ import yaml
 from allanflow.errors import ConfigError
 
 # Sensor keys only the reports read: a change to them reruns no computing stage.
-DISPLAY_KEYS = ("model", "study")
-STAGES = ("ingest", "checks", "trim", "allan", "fit", "report")
+DISPLAY_KEYS = ("model", "study", "datasheet")
+STAGES = ("ingest", "checks", "trim", "allan", "fit", "export", "report")
 # An id names a folder under results/ and appears in command lines: no leading '-' or '.', no trailing
 # newline (re.fullmatch, not a schema pattern, which Python matches with re.search and '$').
 ID_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
@@ -33,7 +33,6 @@ MAX_CONFIG_NODES = 200_000  # values a config may expand to (a 1,000-session con
 # Snakemake reads {name} in an input path as a wildcard and <name> as a path variable: a raw path with
 # braces or angle brackets would name a different file than the one read, so it is refused.
 PATH_FORBIDDEN = re.compile(r"[{}<>\x00-\x1f\x7f]")
-TRIM_QC_KEYS = ("max_warmup_share", "min_kept_s")  # the qc thresholds the trim stage reads
 
 
 def schema() -> dict:
@@ -215,11 +214,17 @@ def validate(config: dict, base_dir: str | Path = ".") -> None:
             raise ConfigError(
                 f"config: sessions.{sid}.sensor: unknown sensor {session['sensor'][:80]!r} (known: {known})"
             )
-        _check_raw(sid, session["raw"], Path(base_dir), folder_ok=config["sensors"][session["sensor"]]["format"] == "rosbag")
+        _check_raw(
+            sid, session["raw"], Path(base_dir), folder_ok=config["sensors"][session["sensor"]]["format"] == "rosbag"
+        )
     for sid, sensor in config["sensors"].items():
-        if sensor["format"] == "csv" and "columns" not in sensor:
-            raise ConfigError(f"config: sensors.{sid}.columns: required for format csv")
-        if sensor["format"] == "csv" and "t" not in sensor.get("columns", {}) and "rate_hz" not in sensor:
+        if sensor["format"] == "csv" and "columns" not in sensor and "preset" not in sensor:
+            raise ConfigError(f"config: sensors.{sid}.columns: required for format csv (or a preset:)")
+        if sensor["format"] != "csv" and ("preset" in sensor or "decimal" in sensor):
+            key = "preset" if "preset" in sensor else "decimal"
+            raise ConfigError(f"config: sensors.{sid}.{key}: only for format csv")
+        if (sensor["format"] == "csv" and "preset" not in sensor and "t" not in sensor.get("columns", {})
+                and "rate_hz" not in sensor):  # fmt: skip
             raise ConfigError(f"config: sensors.{sid}.rate_hz: required when columns has no t")
 
 
@@ -267,8 +272,9 @@ def stage_settings(config: dict, session_id: str, stage: str) -> dict:
     """The slice of a resolved config that ``stage`` reads for one session (JSON-serialisable).
 
     ingest: the sensor's reading settings and the limits; checks: the sensor and the qc thresholds;
-    trim: the warm-up and the trim thresholds; allan: taus and kinds; fit: seed and methods; report:
-    the session's identity and labels. The session and sensor ids go to every stage (they label the
+    trim: the warm-up and the qc thresholds with the session's own min_kept_s; allan: taus and kinds;
+    fit: seed and methods; export: the sensor, the ROS topic and the inflation factors; report: the
+    session's identity and labels. The session and sensor ids go to every stage (they label the
     outputs).
     """
     session = config["sessions"][session_id]
@@ -280,15 +286,24 @@ def stage_settings(config: dict, session_id: str, stage: str) -> dict:
     if stage == "checks":
         return ids | {"sensor": reading, "qc": config["qc"]}
     if stage == "trim":
-        return ids | {"warmup": session["warmup"], "qc": {k: config["qc"][k] for k in TRIM_QC_KEYS}}
+        # the whole qc section: any threshold reruns the checks, and so the trim, anyway
+        return ids | {"warmup": session["warmup"], "qc": session_qc(config, session)}
     if stage == "allan":
         return ids | {"taus": config["allan"]["taus"], "kinds": config["allan"]["kinds"]}
     if stage == "fit":
         return ids | {"fit": config["fit"]}
+    if stage == "export":
+        return ids | {"sensor": reading, "rostopic": session["rostopic"], "export": config["export"]}
     if stage == "report":
         return ids | {"sensor": dict(sensor), "raw": session["raw"], "label": session["label"],
                       "warmup": session["warmup"]}  # fmt: skip
     raise ValueError(f"stage: unknown {stage!r}, expected one of {', '.join(STAGES)}")
+
+
+def session_qc(config: dict, session: dict) -> dict:
+    """The qc section with the session's own overrides (``min_kept_s``) applied."""
+    own = {"min_kept_s": session["min_kept_s"]} if "min_kept_s" in session else {}
+    return config["qc"] | own
 
 
 def session_settings(config: dict, session_id: str) -> dict:
@@ -297,4 +312,4 @@ def session_settings(config: dict, session_id: str) -> dict:
     out: dict = {}
     for stage in STAGES:
         out |= stage_settings(config, session_id, stage)
-    return out | {"qc": config["qc"]}
+    return out

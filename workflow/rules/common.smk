@@ -5,6 +5,7 @@ import re
 import sys
 
 from allanflow.config import ConfigError, resolved, stage_settings, validate
+from allanflow.exports import FILES as EXPORT_FILES
 
 try:
     validate(config)
@@ -51,9 +52,12 @@ def session_files(name):
 
 
 def comparison_sensor(sensor_id):
-    """The sensor settings the comparison reads: the study it belongs to, its local gravity."""
+    """The sensor settings the comparison reads: the study it belongs to, its local gravity, its
+    datasheet values."""
     sensor = CONFIG["sensors"][sensor_id]
-    return {key: sensor[key] for key in ("study", "gravity") if key in sensor}
+    return {
+        key: sensor[key] for key in ("study", "gravity", "datasheet") if key in sensor
+    }
 
 
 def comparison_inputs():
@@ -75,9 +79,11 @@ def comparison_inputs():
 
 def get_final_output():
     extra_kinds = [f for kind in KINDS for f in session_files(f"allan_{kind}.parquet")]
+    exports = [f for name in EXPORT_FILES for f in session_files(name)]
     return (
         session_files("report.html")
         + extra_kinds
+        + exports
         + [
             "results/comparison/report.html",
             "results/comparison/noise_table.csv",

@@ -4,7 +4,6 @@ rule fit:
         qc="results/{session}/qc.json",
     output:
         noise="results/{session}/noise.json",
-        kalibr="results/{session}/kalibr_imu.yaml",
     log:
         "results/logs/fit/{session}.log",
     benchmark:
@@ -15,4 +14,4 @@ rule fit:
         settings=settings_for("fit"),
     shell:
         "allanflow fit --allan={input.allan:q} --qc={input.qc:q} --settings={params.settings:q}"
-        " --noise={output.noise:q} --kalibr={output.kalibr:q} 2> {log:q}"
+        " --noise={output.noise:q} 2> {log:q}"
