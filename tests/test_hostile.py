@@ -207,7 +207,7 @@ def test_the_comparison_of_1000_sessions_fits_the_command_line(built, tmp_path):
     (root / "config.yaml").write_text(yaml.safe_dump(config))
     result = snakemake(root, "-n", "-p")
     assert result.returncode == 0, result.stderr[-2000:]
-    commands = [line for line in result.stdout.splitlines() if line.startswith("allanflow ")]
+    commands = [line.split("Shell command: ", 1)[1] for line in result.stdout.splitlines() if "Shell command: " in line]
     assert any(c.startswith("allanflow compare ") for c in commands)
     assert max(len(c.encode()) for c in commands) < ARG_MAX_STRLEN / 16
 
@@ -233,3 +233,27 @@ def test_compare_reads_1000_sessions_from_its_file_list(built, tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert pl.read_csv(csv)["session"].n_unique() == 1000
     assert "s0999" in html.read_text()
+
+
+@pytest.mark.slow
+def test_a_plain_rerun_after_kill_9_completes(built, tmp_path, repo):
+    import os
+    import signal
+    import time
+
+    root = make_project(tmp_path / "killed", repo)
+    run = subprocess.Popen(["snakemake", "--cores", "2"], cwd=root, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 600
+    while not list((root / "results").glob("*/checks.json")) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    os.killpg(run.pid, signal.SIGKILL)  # Snakemake and its jobs, as a power cut would
+    run.wait()
+    assert list((root / ".snakemake" / "locks").glob("*.lock"))  # what used to stop the next run
+    again = snakemake(root)
+    assert again.returncode == 0, again.stderr[-2000:]
+    for session in ("m1", "m2", "b1"):
+        for name in SESSION_FILES:
+            assert (root / "results" / session / name).read_bytes() == (
+                built / "results" / session / name
+            ).read_bytes(), (session, name)

@@ -1,8 +1,31 @@
-# Read the config files strictly before Snakemake does: a duplicate key (which would silently drop a
-# session) or an alias bomb (which would hang the merge of the config) stops here with one line.
+# Before Snakemake reads the config: clear the locks a killed run left behind, and read the config
+# files strictly (a duplicate key would silently drop a session; an alias bomb would hang the merge).
+import fcntl
 import sys
+from pathlib import Path
 
 from allanflow.config import ConfigError, read_yaml
+
+
+def clear_stale_locks():
+    """Snakemake's locks of a run that was killed (kill -9, a power cut) stop the next run, and Snakemake
+    cannot tell them from a live run's. Every run here holds an OS lock on .snakemake/allanflow.run for
+    as long as its process lives (the kernel drops it however the process ends, and jobs do not inherit
+    it): when it can be taken, no run is alive in this folder and Snakemake's locks are stale.
+    """
+    Path(".snakemake").mkdir(exist_ok=True)
+    handle = open(".snakemake/allanflow.run", "a")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:  # another run is alive: its locks are real
+        handle.close()
+        return None
+    for lock in Path(".snakemake/locks").glob("*.lock"):
+        lock.unlink()
+    return handle  # kept open, and so locked, for the life of this run
+
+
+RUN_LOCK = clear_stale_locks() if workflow.is_main_process else None
 
 for path in ["config.yaml", *workflow.overwrite_configfiles]:
     try:
