@@ -384,3 +384,80 @@ def json_roundtrip(data: dict) -> dict:
     import json
 
     return json.loads(json.dumps(data))
+
+
+# --- hostile input: bounded memory and clear reasons -----------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    long_at=st.lists(st.integers(0, 60), max_size=4),
+    long_len=st.integers(1025, 6000),
+    chunk=st.integers(64, 5000),
+    nul_tail=st.booleans(),
+)
+def test_long_lines_are_one_reject_each_whatever_the_chunking(tmp_path_factory, long_at, long_len, chunk, nul_tail):
+    import allanflow.tables as tables
+
+    rows = mpu_rows(60)
+    for k in sorted(set(long_at), reverse=True):
+        rows.insert(k, "9" * long_len)
+    text = "\n".join([HEADER, *rows]) + "\n"
+    data = text.encode() + (b"\x00" * 3000 if nul_tail else b"")  # a NUL run without a line end
+    path = tmp_path_factory.mktemp("long") / "l.log"
+    path.write_bytes(data)
+    limits = {"max_line_bytes": 1024}
+    whole = ingest(path, MPU, limits)
+    original = tables.CHUNK_BYTES
+    tables.CHUNK_BYTES = chunk
+    try:
+        chunked = ingest(path, MPU, limits)
+    finally:
+        tables.CHUNK_BYTES = original
+    assert chunked.rejects == whole.rejects and accounted(whole)
+    too_long = [r for r in whole.rejects if r[1].startswith("line too long")]
+    assert len(too_long) == len(set(long_at)) + nul_tail
+    assert all(
+        f"({long_len:,} bytes" in r[1] and r[2].startswith("999") for r in too_long if not r[2].startswith("\\x00")
+    )
+    assert whole.meta["n_lines"] == len(rows) + 1 + nul_tail  # the NUL run is one line, not thousands
+    assert whole.samples.height == 60
+
+
+def test_a_record_past_the_sample_cap_is_refused_with_the_figures(tmp_path):
+    path = write(tmp_path, "big.log", "\n".join([HEADER, *mpu_rows(500)]) + "\n")
+    with pytest.raises(IngestError, match=r"record too large: more than 100 samples .*limits.max_samples"):
+        ingest(path, MPU, {"max_samples": 100})
+
+
+def test_mostly_rejected_lines_stop_ingest_early(tmp_path):
+    path = write(tmp_path, "junk.log", "\n".join([HEADER, *mpu_rows(20), *["x"] * 5000]) + "\n")
+    with pytest.raises(IngestError, match=r"5,000 of the first .* lines rejected .*limits.max_rejects = 1,000"):
+        ingest(path, MPU, {"max_rejects": 1000})
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("\n".join([HEADER, mpu_rows(1)[0]]) + "\n", "only 1 usable sample(s)"),
+        (
+            "\n".join([HEADER, *[f"{i},0,10,{i},1,16384,0,1,2,3" for i in range(40)]]) + "\n",
+            "only 1 usable sample(s)",
+        ),  # time never advances
+        (BEE_EN.replace("100 Hz", "1.2.3 Hz") + "0.00,1,2,3\n0.01,1,2,3\n", "sampling rate '1.2.3 Hz' is not a rate"),
+    ],
+)
+def test_degenerate_records_fail_with_a_clear_reason(tmp_path, text, message):
+    path = write(tmp_path, "d.log", text)
+    sensor = MPU if text.startswith(HEADER) else {"format": "beedata"}
+    with pytest.raises(IngestError) as err:
+        ingest(path, sensor)
+    assert message in str(err.value) and str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_out_of_range_fields_are_rejected(tmp_path):
+    rows = mpu_rows(30)
+    rows[5] = rows[5].replace(",16384,", ",1e400,")
+    result = ingest(write(tmp_path, "r.log", "\n".join([HEADER, *rows]) + "\n"), MPU)
+    assert [r[1] for r in result.rejects] == ["field 'az_raw' is out of range"]
+    assert np.isfinite(result.samples["az"].to_numpy()).all()

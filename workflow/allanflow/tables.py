@@ -39,6 +39,7 @@ GZIP_MAGIC = b"\x1f\x8b"
 # An over-long line is replaced in the stream by this marker, its length and its first bytes (NUL
 # bytes cannot be part of a text line, so the marker never meets real data).
 TOO_LONG = b"\x00too-long\x00"
+HEAD_TEXT = 4 * MAX_REJECT_TEXT  # bytes of an over-long line kept for its reject's text
 
 
 def open_raw(path: str | Path):
@@ -89,7 +90,9 @@ def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes
             end = _first_line_end(block)
             if long_line is not None or tail + (end if end >= 0 else len(block)) > limit:
                 if long_line is None:  # the unfinished line has just grown past the limit
-                    long_line = [bytes(pending[len(pending) - tail :][: 4 * MAX_REJECT_TEXT]), tail]
+                    head = bytes(pending[len(pending) - tail :][:HEAD_TEXT]) if tail else b""
+                    head += block[: (end if end >= 0 else len(block))][: HEAD_TEXT - len(head)]
+                    long_line = [head, tail]
                     del pending[len(pending) - tail :]
                     tail = 0
                 if end < 0:
