@@ -46,13 +46,11 @@ def open_raw(path: str | Path):
     """A binary stream of the raw file's text (gunzipped when it starts with the gzip magic).
 
     Opened without blocking and refused unless it is a regular file, so a FIFO or a device put in
-    place of the log after the DAG was built cannot hang the stage.
+    place of the log after the DAG was built cannot hang the stage. A file that cannot be opened
+    (permissions, gone) raises its OSError: the job fails and a rerun, once fixed, reads it.
     """
     path = Path(path)
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from None
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # not readable: a fault of the setup, not of the data
     mode = os.fstat(fd).st_mode
     if not stat.S_ISREG(mode):
         os.close(fd)
