@@ -26,13 +26,14 @@ def _source_copy(repo: Path, dest: Path) -> Path:
 @pytest.mark.slow
 def test_a_non_editable_install_runs_the_workflow(tmp_path, repo):
     venv = tmp_path / "venv"
-    # the heavy dependencies come from the system site (no download); allanflow itself from the wheel
+    # the heavy dependencies come from the system site; allanflow itself is built (pip fetches the build
+    # backend the pyproject names) and installed as a wheel
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
     python = venv / "bin" / "python"
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PATH": f"{venv / 'bin'}:{os.environ['PATH']}"}
     source = _source_copy(repo, tmp_path / "source")
     install = subprocess.run(
-        [str(python), "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--quiet", str(source)],
+        [str(python), "-m", "pip", "install", "--no-deps", "--quiet", str(source)],  # builds with setuptools>=68
         env=env, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert install.returncode == 0, install.stderr[-2000:]
