@@ -59,7 +59,8 @@ def test_new_session_schedules_only_its_jobs_and_the_comparison(built, tmp_path)
     config["sessions"]["m3"] = {"sensor": "mpu", "raw": "raw/m3.log"}
     (root / "config.yaml").write_text(yaml.safe_dump(config, allow_unicode=True))
     counts = scheduled(snakemake(root, "-n"))
-    assert counts == {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "report": 1, "compare": 1, "all": 1}
+    assert counts == {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "report": 1, "compare_inputs": 1,
+                      "compare": 1, "all": 1}  # fmt: skip
 
 
 def test_broken_raw_file_fails_its_session_only(built, tmp_path):
