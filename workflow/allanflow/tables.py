@@ -41,19 +41,18 @@ GZIP_MAGIC = b"\x1f\x8b"
 # An over-long line is replaced in the stream by this marker, its length and its first bytes (NUL
 # bytes cannot be part of a text line, so the marker never meets real data).
 TOO_LONG = b"\x00too-long\x00"
+HEAD_TEXT = 4 * MAX_REJECT_TEXT  # bytes of an over-long line kept for its reject's text
 
 
 def open_raw(path: str | Path):
     """A binary stream of the raw file's text (gunzipped when it starts with the gzip magic).
 
     Opened without blocking and refused unless it is a regular file, so a FIFO or a device put in
-    place of the log after the DAG was built cannot hang the stage.
+    place of the log after the DAG was built cannot hang the stage. A file that cannot be opened
+    (permissions, gone) raises its OSError: the job fails and a rerun, once fixed, reads it.
     """
     path = Path(path)
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from None
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # not readable: a fault of the setup, not of the data
     mode = os.fstat(fd).st_mode
     if not stat.S_ISREG(mode):
         os.close(fd)
@@ -91,7 +90,9 @@ def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes
             end = _first_line_end(block)
             if long_line is not None or tail + (end if end >= 0 else len(block)) > limit:
                 if long_line is None:  # the unfinished line has just grown past the limit
-                    long_line = [bytes(pending[len(pending) - tail :][: 4 * MAX_REJECT_TEXT]), tail]
+                    head = bytes(pending[len(pending) - tail :][:HEAD_TEXT]) if tail else b""
+                    head += block[: (end if end >= 0 else len(block))][: HEAD_TEXT - len(head)]
+                    long_line = [head, tail]
                     del pending[len(pending) - tail :]
                     tail = 0
                 if end < 0:
