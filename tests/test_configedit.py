@@ -1,0 +1,116 @@
+"""allanflow add: a session (and a sensor) into config.yaml as a round trip, checked like the workflow."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+import yaml
+from allanflow.config import validate
+from allanflow.configedit import add_session, session_id_of
+from allanflow.errors import ConfigError
+from conftest import REPO
+
+DEMO_RAW = ("mpu6050_a.log.gz", "mpu6050_b.log.gz", "a302ex_a.txt.gz", "a302ex_b.txt.gz")
+
+
+@pytest.fixture
+def project(tmp_path):
+    shutil.copy(REPO / "config.yaml", tmp_path / "config.yaml")
+    (tmp_path / "raw").mkdir()
+    for name in (*DEMO_RAW, "unit_c.log.gz"):
+        (tmp_path / "raw" / name).write_bytes(b"")
+    return tmp_path
+
+
+def test_new_session_joins_the_sessions_with_every_comment_kept(project):
+    config = project / "config.yaml"
+    before = config.read_text()
+    assert add_session(config, "raw/unit_c.log.gz", "mpu6050", warmup="1800", label="bench 2, unit C") == "unit_c"
+    head, tail = before.split("\nallan:")
+    block = "  unit_c:\n    sensor: mpu6050\n    raw: raw/unit_c.log.gz\n    warmup: 1800\n    label: bench 2, unit C\n"
+    assert config.read_text() == head.rstrip("\n") + "\n" + block + "\nallan:" + tail
+    assert yaml.safe_load(config.read_text())["sessions"]["unit_c"]["warmup"] == 1800
+
+
+def test_a_new_sensor_goes_at_the_end_of_the_sensors(project):
+    config = project / "config.yaml"
+    before = config.read_text()
+    add_session(config, "raw/unit_c.log.gz", "rosimu", session="run7", new_sensor={"format": "rosbag", "topic": "/imu"})
+    text = config.read_text()
+    assert "    format: beedata\n  rosimu:\n    format: rosbag\n    topic: /imu\n\nsessions:" in text
+    assert all(line in text.splitlines() for line in before.splitlines())
+
+
+def test_a_wrong_value_gets_the_workflows_error_and_leaves_the_file(project):
+    config = project / "config.yaml"
+    before = config.read_bytes()
+    with pytest.raises(ConfigError) as raised:
+        add_session(config, "raw/unit_c.log.gz", "mpu6050", warmup="-5")
+    wanted = yaml.safe_load(before)
+    wanted["sessions"] = {"unit_c": {"sensor": "mpu6050", "raw": "raw/unit_c.log.gz", "warmup": -5}}
+    with pytest.raises(ConfigError) as workflow:
+        validate(wanted, project)
+    assert (
+        str(raised.value)
+        == str(workflow.value)
+        == "config: sessions.unit_c.warmup: -5 is not valid under any of the given schemas"
+    )
+    assert config.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("raw", "kwargs", "message"),
+    [
+        (
+            "raw/unit_c.log.gz",
+            {"sensor": "nope"},
+            "config: sessions.unit_c.sensor: unknown sensor 'nope' (known: a302ex, mpu6050); give --format to add it",
+        ),
+        (
+            "raw/unit_c.log.gz",
+            {"sensor": "mpu6050", "session": "mpu6050_a"},
+            "config: sessions.mpu6050_a: exists already (choose another --session)",
+        ),
+        ("raw/missing.log", {"sensor": "mpu6050"}, "config: sessions.missing.raw: file not found: raw/missing.log"),
+        (
+            "raw/unit_c.log.gz",
+            {"sensor": "mpu6050", "session": "bad id"},
+            "config: sessions: id 'bad id' may only hold A-Z a-z 0-9 _ . -",
+        ),
+        (
+            "raw/unit_c.log.gz",
+            {"sensor": "x", "new_sensor": {"format": "csv"}},
+            "config: sensors.x.columns: required for format csv",
+        ),
+    ],
+)
+def test_problems_are_one_line_and_change_nothing(project, raw, kwargs, message):
+    config = project / "config.yaml"
+    before = config.read_bytes()
+    with pytest.raises(ConfigError) as raised:
+        add_session(config, raw, **kwargs)
+    assert str(raised.value) == message
+    assert config.read_bytes() == before
+
+
+def test_the_command_line_prints_one_line(project):
+    run = [sys.executable, "-m", "allanflow.cli", "add", "raw/unit_c.log.gz", "--sensor", "mpu6050", "--warmup", "soon"]
+    done = subprocess.run(run, cwd=project, capture_output=True, text=True)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        "allanflow: config: sessions.unit_c.warmup: 'soon' is not valid under any of the given schemas"
+    ]
+    done = subprocess.run(run[:-1] + ["auto"], cwd=project, capture_output=True, text=True)
+    assert done.returncode == 0 and "added session unit_c" in done.stdout
+
+
+@pytest.mark.parametrize(
+    ("raw", "session"),
+    [("raw/mpu_3.log.gz", "mpu_3"), ("raw/run1", "run1"), ("raw/run1/", "run1"), ("a.b.csv", "a.b"), ("x.mcap", "x"),
+     ("static.bag", "static"), ("data.parquet", "data.parquet")],
+)  # fmt: skip
+def test_the_default_session_id_is_the_file_stem(raw, session):
+    assert session_id_of(raw) == session
