@@ -103,7 +103,9 @@ def cmd_record(a) -> None:
         configedit.add_session(a.config, path, a.sensor, a.session, a.warmup, a.label, configedit.new_sensor(a))
 
     if a.session and not a.sensor:
-        raise SystemExit("allanflow record: --session needs --sensor")
+        from allanflow.errors import ConfigError
+
+        raise ConfigError("record: --session needs --sensor (the session's sensor id in config.yaml)")
     record.record(a.port, a.baud, a.out, a.duration, on_start=add if a.sensor else None)
 
 
@@ -117,7 +119,7 @@ def cmd_add(a) -> None:
 def session_arguments(s: argparse.ArgumentParser, required: bool) -> None:
     """The options of a new session (and of its sensor when the config has none of that name)."""
     s.add_argument("--sensor", required=required, help="sensor id in config.yaml")
-    s.add_argument("--session", help="session id (add: default the file's stem)")
+    s.add_argument("--session", help="session id (default: the file's stem)")
     s.add_argument("--warmup", help="seconds, or auto")
     s.add_argument("--label")
     s.add_argument("--config", default="config.yaml")
