@@ -94,6 +94,16 @@ LABELS = {"ingest": "allanflow ingest (bag -> Parquet)", "loop": "rosbags readin
           "deserialize": "rosbags loop + deserialize"}  # fmt: skip
 
 
+def peak_rss_mb() -> float:
+    """This process's own peak RSS: VmHWM, which starts afresh at exec (ru_maxrss would carry the
+    parent's peak at fork into the child, and the parent may just have written a bag)."""
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def measure(kind: str, bag: Path, out: Path) -> dict:
     """Run one measurement in a fresh process: wall seconds and its peak RSS."""
     started = time.perf_counter()
@@ -115,8 +125,7 @@ def main() -> None:
     a = p.parse_args()
     if a.child:
         result = CHILDREN[a.child](a.bag, a.dir)
-        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        print(json.dumps(result | {"peak_mb": peak_mb}))
+        print(json.dumps(result | {"peak_mb": peak_rss_mb()}))
         return
     bag, n = make_bag(a.dir, a.hours, a.rate_hz, a.storage)
     size_mb = sum(f.stat().st_size for f in ([bag] if bag.is_file() else bag.iterdir())) / 1e6

@@ -119,6 +119,11 @@ class LogFile:
         self.flush()
         os.close(self.fd)
 
+    def discard(self) -> None:
+        """Remove the file before anything was written to it (the capture did not start)."""
+        os.close(self.fd)
+        self.path.unlink()
+
 
 def open_port(port: str, baud: int):
     """The serial port (a device path or a pyserial URL such as ``loop://``)."""
@@ -139,20 +144,19 @@ def record(
 
     stream = stream or sys.stderr
     path = Path(out)
-    device = open_port(port, baud)
+    log = LogFile(path)  # first: an existing file is refused before the device is touched
     try:
-        log = LogFile(path)
+        device = open_port(port, baud)
     except RecordError:
+        log.discard()
+        raise
+    try:
+        if on_start is not None:
+            on_start(path)
+    except ConfigError:
+        log.discard()
         device.close()
         raise
-    if on_start is not None:
-        try:
-            on_start(path)
-        except ConfigError:
-            os.close(log.fd)
-            path.unlink()  # still empty, and ours: nothing is lost
-            device.close()
-            raise
     progress = Progress(started=time.time())
     stop = _stop_on_signals()
     try:
