@@ -11,7 +11,7 @@ import subprocess
 import numpy as np
 import polars as pl
 import pytest
-from allanflow import ingest, mcapfast, ros1fast, rosbag
+from allanflow import imudecode, ingest, mcapfast, ros1fast, rosbag
 from allanflow.bagwrite import write_imu_bag
 from allanflow.config import validate
 from allanflow.errors import ConfigError, IngestError
@@ -290,8 +290,8 @@ def test_numpy_decoding_equals_the_rosbags_deserializer(ros2, frame_ids, values,
                 else reference.store.serialize_ros1(msg, rosbag.IMU_TYPE)
             )
         )
-    decode = rosbag.reference_decoder(reference)
-    fast = rosbag.decode_batch(messages, ros2, reference=None)
+    decode = imudecode.reference_decoder(reference)
+    fast = imudecode.decode_batch(messages, ros2, reference=None)
     for k, raw in enumerate(messages):
         stamp, floats = decode(raw)
         assert fast.stamp_ns[k] == stamp and fast.damage[k] == 0
