@@ -36,16 +36,16 @@ def test_each_edit_reruns_only_the_stages_that_read_it(built, tmp_path):
     root = copy_of(built, tmp_path / "edits")
     original = (root / "config.yaml").read_text()
     cases = [
-        (lambda c: c.setdefault("fit", {}).update(seed=7), {"fit": 3, "report": 3, "compare": 1}),
+        (lambda c: c.setdefault("fit", {}).update(seed=7), {"fit": 3, "export": 3, "report": 3, "compare": 1}),
         (
             lambda c: c["qc"].update(spike_mads=9.0),
-            {"checks": 3, "trim": 3, "allan": 3, "fit": 3, "report": 3, "compare": 1},
+            {"checks": 3, "trim": 3, "allan": 3, "fit": 3, "export": 3, "report": 3, "compare": 1},
         ),
         (
             lambda c: c["sensors"]["bee"].update(gravity=9.8),
-            {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "report": 1, "compare_inputs": 1, "compare": 1},
+            {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "export": 1, "report": 1, "compare_inputs": 1, "compare": 1},
         ),
-        (lambda c: c["allan"].update(kinds=["modified"]), {"allan": 3, "fit": 3, "report": 3, "compare": 1}),
+        (lambda c: c["allan"].update(kinds=["modified"]), {"allan": 3, "fit": 3, "export": 3, "report": 3, "compare": 1}),
         (lambda c: c["sessions"]["m2"].update(label="bench 2"), {"compare_inputs": 1, "report": 1, "compare": 1}),
         (lambda c: c["sensors"]["mpu"].update(model="MPU-6050 rev C"), {"report": 2}),
     ]
