@@ -158,3 +158,16 @@ def test_demo_reproduces_the_studys_ranking(repo, tmp_path):
     assert ">2.11<" in html and ">0.142<" in html  # Table 2's printed N of the A302EX and MPU6050 on X
     session = (root / "results" / "mpu6050_a" / "report.html").read_text()
     assert "Beside the study" in session and ">0.142<" in session
+
+
+def test_every_check_a_session_reports_can_be_overridden_by_policy(built):
+    """qc.policy names are validated against the schema's list: each check the stages write must be on it."""
+    import re
+
+    from allanflow.config import schema
+
+    pattern = schema()["properties"]["qc"]["properties"]["policy"]["propertyNames"]["pattern"]
+    names = {c["name"] for qc in (built / "results").glob("*/qc.json") for c in json.loads(qc.read_text())["checks"]}
+    assert names and all(re.fullmatch(pattern, name) for name in names), sorted(
+        n for n in names if not re.fullmatch(pattern, n)
+    )

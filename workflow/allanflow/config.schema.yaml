@@ -150,7 +150,7 @@ properties:
         default: {}
         description: "what a triggered check becomes, by check name (or name:axis)"
         propertyNames:
-          pattern: "^(sampling_rate|clock_error_ppm|jitter|gaps|time_order|saturation|stuck|resolution|spikes|bandwidth|held_samples|gravity|tilt|motion|static|temperature|temperature_removed|ingest|ingest_warning|segment|warmup|kept_duration)(:(ax|ay|az|gx|gy|gz))?$"
+          pattern: "^(rejected_lines|schema|sampling_rate|clock_error_ppm|jitter|gaps|time_order|saturation|stuck|resolution|spikes|bandwidth|held_samples|gravity|tilt|motion|static|temperature|temperature_removed|ingest|ingest_warning|segment|warmup|kept_duration)(:[a-z0-9_]+)?$"
         additionalProperties: {enum: [pass, warn, fail]}
   limits:
     type: object
