@@ -243,3 +243,29 @@ def test_usb_bursts_keep_every_line_timed_from_the_mean_rate(tmp_path):
     assert result.samples.height == 3000 and result.rejects == []
     assert np.diff(result.samples["t"].to_numpy()) == pytest.approx(0.01, rel=1e-6)
     assert "USB bursts" in result.meta["clock"]
+
+
+def test_schema_defaults_are_the_code_defaults():
+    import yaml
+    from allanflow.config import SCHEMA_PATH
+    from allanflow.temperature import DEFAULTS
+
+    qc = yaml.safe_load(SCHEMA_PATH.read_text())["properties"]["qc"]["properties"]
+    policy = Policy()
+    for key in ("jitter_off_warn_share", "rate_fail_factor", "held_warn_share", "lowpass_r1_tolerance", "reorient_deg"):
+        assert qc[key]["default"] == getattr(policy, key), key
+    for key, value in DEFAULTS.items():
+        assert qc[key]["default"] == value, key
+    assert qc["temp_span_warn_c"]["default"] == policy.temp_span_warn_c
+    assert qc["remove_temperature"]["default"] is False
+
+
+def test_burst_grid_keeps_a_real_gap():
+    from allanflow.timing import BurstRetimer
+
+    stamps = np.repeat(np.arange(0, 2.0, 0.05), 5)  # 100 Hz in bursts of 5 every 50 ms
+    stamps = np.concatenate([stamps, np.repeat(np.arange(60.0, 61.0, 0.05), 5)])  # a minute's gap
+    t = BurstRetimer()(stamps)
+    steps = np.diff(t)
+    assert np.sum(steps > 1.0) == 1 and t[200] == pytest.approx(60.0)
+    assert np.median(steps) == pytest.approx(0.01)

@@ -39,6 +39,7 @@ class Policy:
     spike_mads: float = 8.0
     stuck_min_s: float = 10.0
     motion_factor: float = 10.0
+    temp_span_warn_c: float = 2.0  # as allanflow.temperature.DEFAULTS
     reorient_deg: float = 2.0  # still windows whose gravity points further apart than this: a reorientation
     overrides: tuple[tuple[str, str], ...] = ()
 
@@ -403,12 +404,16 @@ def motion_check(events: set[int], t: np.ndarray, window: int, policy: Policy) -
     return [check("motion", "warn" if events else "pass", len(events), detail)]
 
 
-def temperature_check(temp: np.ndarray) -> dict:
+def temperature_check(temp: np.ndarray, policy: Policy) -> dict:
+    """The whole record's temperature: warns above ``temp_span_warn_c``; the analysed stretch is judged
+    (warn or fail, span and ramp) by the trim stage's ``temperature`` check."""
     k = max(1, temp.size // 20)
     drift = float(np.mean(temp[-k:]) - np.mean(temp[:k]))
     span = float(temp.max() - temp.min())
-    return check("temperature", "pass", span,
-                 f"range {temp.min():.2f} to {temp.max():.2f} degC, drift {drift:+.2f} degC start to end")  # fmt: skip
+    status = "warn" if span > policy.temp_span_warn_c else "pass"
+    return check("temperature:record", status, span,
+                 f"whole record {temp.min():.2f} to {temp.max():.2f} degC, drift {drift:+.2f} degC start to end "
+                 "(the analysed stretch is judged in 'temperature')")  # fmt: skip
 
 
 def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
@@ -471,7 +476,7 @@ def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
     out += gravity_checks(gravity_means or {}, sensor, policy)
     out += motion_check(moving, t, window, policy)
     if "temp_c" in samples.columns:
-        out.append(temperature_check(samples["temp_c"].to_numpy()))
+        out.append(temperature_check(samples["temp_c"].to_numpy(), policy))
     out = apply_policy(out, policy)
     segs = segments(t, gaps, nominal, meta, samples["line"].to_numpy(), policy) if t.size > 1 else []
     windows = {

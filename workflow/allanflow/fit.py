@@ -384,7 +384,8 @@ def kalibr_yaml(noise: dict, rate_hz: float) -> str:
         detail = ", ".join(
             f"{a}={v:.4e}" + (" (upper bound)" if bound else "") for a, (v, bound) in p["per_axis"].items()
         )
-        lines.append(f"{p['key']}: {p['value']:.6e}  # per axis: {detail}")
+        bound = "UPPER BOUND, not a measurement (see noise.json fit_quality); " if p["bound"] else ""
+        lines.append(f"{p['key']}: {p['value']:.6e}  # {bound}per axis: {detail}")
     lines.append(f"update_rate: {rate_hz:.6g}")
     return "\n".join(lines) + "\n"
 

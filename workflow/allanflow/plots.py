@@ -58,10 +58,11 @@ def envelope(t: np.ndarray, y: np.ndarray, columns: int = MAX_COLUMNS) -> tuple[
 
 
 def timeseries(
-    samples, t_s: np.ndarray, cut_t: float | None, kept: tuple[float, float] | None, gaps_t: list[float]
-) -> bytes:
+    samples, t_s: np.ndarray, cut_t: float | None, kept: tuple[float, float] | None, gaps_t: list[float],
+    cuts: list[tuple[float, float]] = (),
+) -> bytes:  # fmt: skip
     """Each channel of ``samples`` (a DataFrame or ColumnTable) over its time ``t_s`` (s), with the
-    warm-up cut, the kept stretch and the gaps marked."""
+    warm-up cut, the kept stretch, the gaps and the stretches cut for motion or reorientation marked."""
     channels = [c for c in samples.columns if c not in ("t", "line")]
     fig, axes = panels(len(channels), 1, 10, 1.4 * len(channels) + 0.6, sharex=True)
     t = t_s / 3600.0
@@ -75,7 +76,11 @@ def timeseries(
             ax.axvspan(kept[0] / 3600.0, kept[1] / 3600.0, color="#999999", alpha=0.12, lw=0)
         for g in gaps_t[:50]:
             ax.axvline(g / 3600.0, color=OKABE_ITO[3], lw=0.8)
-    axes[-1, 0].set_xlabel("time since the first sample [h]   (dashed: warm-up cut; shaded: kept; red: gaps)")
+        for lo, hi in cuts[:50]:
+            ax.axvspan(lo / 3600.0, hi / 3600.0, color=OKABE_ITO[1], alpha=0.3, lw=0)
+    axes[-1, 0].set_xlabel(
+        "time since the first sample [h]   (dashed: warm-up cut; grey: kept; red: gaps; orange: cut, motion or turn)"
+    )
     return png(fig, left=1.15, top=0.25, gap_y=0.25)
 
 
@@ -105,8 +110,9 @@ def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
     return png(fig, left=1.15, top=0.25, gap_y=0.25)
 
 
-def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn) -> bytes:
-    """Per axis: ADEV with 68 % bars, the fitted model and its five asymptotes."""
+def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, excluded: dict | None = None) -> bytes:
+    """Per axis: ADEV with 68 % bars, the fitted model and its five asymptotes; the tau ranges left out
+    of the fit (``excluded``: axis -> list of {tau_lo_s, tau_hi_s}) shaded."""
     axes_names = allan["axis"].unique(maintain_order=True).to_list()
     cols = min(3, len(axes_names))
     rows = int(np.ceil(len(axes_names) / cols))
@@ -120,6 +126,7 @@ def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn) -> byt
         hi = np.nan_to_num(part["adev_hi"].to_numpy(), nan=0.0)
         ax.errorbar(tau, dev, yerr=[np.maximum(dev - lo, 0) * (lo > 0), np.maximum(hi - dev, 0) * (hi > 0)],
                     fmt="o", ms=2.5, color=OKABE_ITO[0], ecolor="#7aa6c9", lw=0.8, label="overlapping ADEV")  # fmt: skip
+        shade_excluded(ax, tau, (excluded or {}).get(axis, []))
         terms = noise_axes.get(axis)
         if terms:
             fine = np.geomspace(tau[0], tau[-1], 200)
@@ -157,6 +164,44 @@ def residuals(allan: pl.DataFrame, noise_axes: dict, model_fn) -> bytes:
     ax.set_ylabel("σ / model − 1")
     ax.legend(fontsize=7, ncol=6)
     return png(fig, left=0.7)
+
+
+def shade_excluded(ax, tau: np.ndarray, ranges: list[dict]) -> None:
+    """Shade tau ranges left out of the fit, from half a grid step below to half above each range."""
+    if tau.size < 2:
+        return
+    step = float(np.median(np.diff(np.log(tau)))) / 2
+    for k, r in enumerate(ranges):
+        ax.axvspan(r["tau_lo_s"] * np.exp(-step), r["tau_hi_s"] * np.exp(step), color=OKABE_ITO[1], alpha=0.18,
+                   lw=0, label="left out of the fit" if k == 0 else None)  # fmt: skip
+
+
+def bias_vs_temperature(block_means: dict[str, list], coefficients: dict[str, dict]) -> bytes:
+    """Per axis: block means of the bias (minus their mean) against block temperature, with the fitted
+    coefficient's line and its 95 % interval as a band."""
+    temp = np.asarray(block_means["temp_c"])
+    names = [a for a in block_means if a != "temp_c"]
+    cols = min(3, len(names))
+    rows = int(np.ceil(len(names) / cols))
+    fig, axs = panels(rows, cols, 3.6 * cols, 2.6 * rows)
+    x = np.linspace(temp.min(), temp.max(), 20)
+    for k, axis in enumerate(names):
+        ax = axs[k // cols, k % cols]
+        y = np.asarray(block_means[axis])
+        y = y - y.mean()
+        ax.plot(temp[: y.size], y, "o", ms=2.5, color=OKABE_ITO[k % 6])
+        c = coefficients.get(axis)
+        if c:
+            centre = float(temp[: y.size].mean())
+            ax.fill_between(x, c["lo"] * (x - centre), c["hi"] * (x - centre), color="#999999", alpha=0.3, lw=0)
+            ax.plot(x, c["value"] * (x - centre), color="black", lw=1, label=f"{c['value']:.3g} {c['unit']}")
+            ax.legend(fontsize=6, loc="upper left")
+        ax.set_title(axis)
+        ax.set_xlabel("temperature [°C]")
+        ax.set_ylabel(f"bias − mean [{UNIT[axis[0]]}]")
+    for k in range(len(names), rows * cols):
+        axs[k // cols, k % cols].axis("off")
+    return png(fig, gap_x=0.8, gap_y=0.8)
 
 
 MAX_CURVES_PER_SENSOR = 6  # beyond this a sensor's sessions are drawn as a median and a 10-90 % band

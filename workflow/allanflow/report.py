@@ -114,13 +114,20 @@ def figures(samples: pl.DataFrame, qc: dict, allan: pl.DataFrame, noise: dict) -
         kept = (cut, segment["t_stop_s"]) if segment and cut is not None else None
         nominal = 1.0 / qc["rate_hz"] if qc.get("rate_hz") else None
         t = samples["t"].to_numpy()  # read once: a long record's time column is large
-        out["timeseries"] = data_uri(plots.timeseries(samples, t, cut, kept, gap_times(t, nominal)))
+        cuts = [(c["t_start_s"], c["t_stop_s"]) for c in trim.get("cuts", [])]
+        out["timeseries"] = data_uri(plots.timeseries(samples, t, cut, kept, gap_times(t, nominal), cuts))
     if trim.get("warmup_evidence"):
         out["warmup"] = data_uri(plots.warmup(trim["warmup_evidence"], trim["warmup_s"], offset))
     if allan.height:
-        out["adev"] = data_uri(plots.adev_panels(allan, noise.get("axes", {}), model_adev, term_adev))
+        excluded = {a: q.get("excluded", []) for a, q in noise.get("fit_quality", {}).items()}
+        out["adev"] = data_uri(plots.adev_panels(allan, noise.get("axes", {}), model_adev, term_adev, excluded))
         if noise.get("axes"):
             out["residuals"] = data_uri(plots.residuals(allan, noise["axes"], model_adev))
+    temperature = trim.get("temperature") or {}
+    if temperature.get("block_means"):
+        out["temperature"] = data_uri(
+            plots.bias_vs_temperature(temperature["block_means"], temperature["coefficients"])
+        )
     return out
 
 

@@ -115,16 +115,19 @@ def bias_coefficient(temp_means: np.ndarray, axis_means: np.ndarray, confidence:
     return {"value": slope, "lo": slope - half, "hi": slope + half, "n_blocks": int(n), "lag1": rho}
 
 
-def coefficients(t: np.ndarray, temp: np.ndarray, columns: dict) -> dict[str, dict]:
-    """Per axis (``columns``: axis -> function returning its kept values) the bias coefficient with unit."""
+def coefficients(t: np.ndarray, temp: np.ndarray, columns: dict) -> tuple[dict[str, dict], dict[str, list]]:
+    """Per axis (``columns``: axis -> function returning its kept values) the bias coefficient with its
+    unit, and the block means behind them (temp_c and each axis, for the bias-against-temperature plot)."""
     _, temp_means = blocks(t, temp)
-    out = {}
+    out, block_means = {}, {"temp_c": temp_means.tolist()}
     for axis, column in columns.items():
         _, means = blocks(t, column())
-        c = bias_coefficient(temp_means, means[: temp_means.size])
+        means = means[: temp_means.size]
+        block_means[axis] = means.tolist()
+        c = bias_coefficient(temp_means, means)
         if c is not None:
             out[axis] = {**c, "unit": UNITS[axis[0]]}
-    return out
+    return out, block_means
 
 
 def remove_term(chunk, coefs: dict[str, dict], reference_c: float):

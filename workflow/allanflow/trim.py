@@ -240,8 +240,9 @@ def _temperature(t_kept: np.ndarray, channel, names: list[str], first: int) -> d
 
     temp = channel("temp_c")()[first:]
     axes = {a: (lambda a=a: channel(a)()[first:]) for a in names if a in AXES}
+    coefficients, block_means = temperature.coefficients(t_kept, temp, axes)
     return {**temperature.summary(t_kept, temp), "reference_c": float(np.mean(temp)),
-            "coefficients": temperature.coefficients(t_kept, temp, axes)}  # fmt: skip
+            "coefficients": coefficients, "block_means": block_means}  # fmt: skip
 
 
 def kept_chunks(samples, kept: Kept, rows: int = 1_000_000):

@@ -95,6 +95,15 @@ properties:
       stuck_min_s: {type: number, minimum: 0}
       motion_factor: {type: number, exclusiveMinimum: 1}
       min_kept_s: {type: number, minimum: 0}
+      jitter_off_warn_share: {type: number, minimum: 0, maximum: 1, default: 0.25, description: "warn when more intervals than this share are over 1 % off the nominal"}
+      rate_fail_factor: {type: number, exclusiveMinimum: 1, default: 1.5, description: "fail when the timestamps' rate and the declared rate_hz differ by more than this factor"}
+      held_warn_share: {type: number, minimum: 0, maximum: 1, default: 0.01, description: "warn when more samples than this share repeat the previous one on every axis"}
+      lowpass_r1_tolerance: {type: number, exclusiveMinimum: 0, maximum: 1.5, default: 0.2, description: "warn (low-pass filtered output) when the lag-1 autocorrelation of first differences exceeds -0.5 by more"}
+      reorient_deg: {type: number, exclusiveMinimum: 0, default: 2.0, description: "still minutes whose gravity points further apart are a reorientation"}
+      temp_span_warn_c: {type: number, minimum: 0, default: 2.0, description: "warn when the analysed stretch's block-mean temperature spans more (degC)"}
+      temp_span_fail_c: {type: number, minimum: 0, default: 40.0, description: "fail beyond this span (degC)"}
+      temp_ramp_warn_c_per_h: {type: number, minimum: 0, default: 1.0, description: "warn when the steepest ramp over a tenth of the stretch is faster (degC/h)"}
+      remove_temperature: {type: boolean, default: false, description: "remove each axis' fitted temperature term before the Allan stage"}
       policy:
         type: object
         additionalProperties: {enum: [pass, warn, fail]}
