@@ -165,10 +165,27 @@ def _auto_warmup(t: np.ndarray, channels: dict, block_s: float = DEFAULT_BLOCK_S
     duration = float(t[-1] - t[0]) if t.size > 1 else 0.0
     block_s = min(block_s, duration / (4 * MIN_BLOCKS)) if duration > 0 else block_s
     per_channel = {name: settle_time(t, column(), block_s) for name, column in channels.items()}
+    if "temp_c" in per_channel:
+        per_channel["temp_c"] = _temperature_settled(per_channel["temp_c"], duration)
     # the sensor axes and the temperature: a sensor whose temperature still settles has not warmed up
     evidence = [a for a in (*AXES, "temp_c") if a in per_channel]
     cut = max((per_channel[a]["settle_s"] for a in evidence), default=0.0)
     return {"block_s": block_s, "channels": per_channel, "settle_s": cut}
+
+
+TEMP_SETTLED_C = 0.1  # a temperature within this of its settled level counts as settled
+
+
+def _temperature_settled(evidence: dict, duration: float) -> dict:
+    """The temperature's settling as warm-up evidence: the time its modelled settling falls within
+    TEMP_SETTLED_C of the settled level (a temperature sensor resolves far less than moves a bias, so
+    its own noise would be too strict a yardstick)."""
+    model = evidence.get("model")
+    if not evidence.get("significant") or not model:
+        return evidence
+    floor = max(evidence["sigma_block"], TEMP_SETTLED_C)
+    settle = model["tau_s"] * math.log(abs(model["a"]) / floor) if abs(model["a"]) > floor else 0.0
+    return {**evidence, "settle_s": float(min(max(settle, 0.0), duration))}
 
 
 @dataclass(frozen=True)
