@@ -269,3 +269,12 @@ def test_burst_grid_keeps_a_real_gap():
     steps = np.diff(t)
     assert np.sum(steps > 1.0) == 1 and t[200] == pytest.approx(60.0)
     assert np.median(steps) == pytest.approx(0.01)
+
+
+def test_a_reorientation_step_is_not_read_as_a_low_pass_filter():
+    cols = static_record(60_000, 1.0, TERMS, seed=13)
+    cols["ax"][30_000:] += STANDARD_GRAVITY
+    samples = frame(cols)
+    named = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy()))
+    assert named["bandwidth:ax"]["status"] == "pass"
+    assert named["bandwidth:ax"]["value"] == pytest.approx(-0.5, abs=0.05)

@@ -240,16 +240,24 @@ DEAD_SHARE = 0.9  # one value over this share of the record: the axis is dead, n
 def lag1_of_differences(y: np.ndarray) -> float:
     """Lag-1 autocorrelation of the first differences of (the first ROBUST_POINTS of) y: -0.5 for white
     noise, closer to 0 (or above) for an output low-pass filtered inside the sensor."""
-    d = np.diff(np.asarray(y[: ROBUST_POINTS + 1], dtype=np.float64))
+    d = _winsorized(np.diff(np.asarray(y[: ROBUST_POINTS + 1], dtype=np.float64)))
     d -= d.mean()
     power = float(np.dot(d, d))
     return float(np.dot(d[1:], d[:-1]) / power) if power > 0 else -0.5
 
 
+def _winsorized(z: np.ndarray, sigmas: float = 5.0) -> np.ndarray:
+    """z clipped at ``sigmas`` robust sigmas from its median: a reorientation's step or a spike would
+    otherwise dominate the power of the differences and pull their autocorrelation towards 0."""
+    centre = float(np.median(z))
+    spread = 1.4826 * float(np.median(np.abs(z - centre)))
+    return np.clip(z, centre - sigmas * spread, centre + sigmas * spread) if spread > 0 else z
+
+
 def lag1(y: np.ndarray) -> float:
     """Lag-1 autocorrelation of (the first ROBUST_POINTS of) y with its local median removed."""
     z = np.asarray(y[:ROBUST_POINTS], dtype=np.float64)
-    z = z - local_median(z)
+    z = _winsorized(z - local_median(z))
     power = float(np.dot(z, z))
     return float(np.dot(z[1:], z[:-1]) / power) if power > 0 else 0.0
 
