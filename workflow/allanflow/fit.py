@@ -490,6 +490,7 @@ MAX_EXCLUSIONS = 8
 # bootstrap says nothing about the range that would hold, so the search uses this fixed scale and the
 # kept range is then tested with its own bootstrap.
 SEARCH_WRSS_PER_POINT = 1.0
+MAX_BUMP_RATIO = 4.0  # an interior range left out spans at most this factor of tau (0.6 decade)
 
 
 def refit_wrss(fit: PointFit, ratios: np.ndarray) -> np.ndarray:
@@ -577,8 +578,8 @@ def fit_range(rows: pl.DataFrame, per_point: float) -> tuple[np.ndarray, list[di
         kept = np.flatnonzero(keep)
         lo, hi = residual_run(point_fit(rows[kept]))
         drop = kept[: hi + 1] if lo == 0 else kept[lo : hi + 1]
-        if kept.size - drop.size < MIN_FIT_POINTS:
-            break
+        if kept.size - drop.size < MIN_FIT_POINTS or (lo > 0 and tau[drop[-1]] > MAX_BUMP_RATIO * tau[drop[0]]):
+            break  # a "bump" wider than that is the curve itself: the misfit stays, and says so
         keep[drop] = False
     return keep, _ranges(tau, keep)
 
