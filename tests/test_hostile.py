@@ -43,9 +43,22 @@ def test_each_edit_reruns_only_the_stages_that_read_it(built, tmp_path):
         ),
         (
             lambda c: c["sensors"]["bee"].update(gravity=9.8),
-            {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "export": 1, "report": 1, "compare_inputs": 1, "compare": 1},
+            {
+                "ingest": 1,
+                "checks": 1,
+                "trim": 1,
+                "allan": 1,
+                "fit": 1,
+                "export": 1,
+                "report": 1,
+                "compare_inputs": 1,
+                "compare": 1,
+            },
         ),
-        (lambda c: c["allan"].update(kinds=["modified"]), {"allan": 3, "fit": 3, "export": 3, "report": 3, "compare": 1}),
+        (
+            lambda c: c["allan"].update(kinds=["modified"]),
+            {"allan": 3, "fit": 3, "export": 3, "report": 3, "compare": 1},
+        ),
         (lambda c: c["sessions"]["m2"].update(label="bench 2"), {"compare_inputs": 1, "report": 1, "compare": 1}),
         (lambda c: c["sensors"]["mpu"].update(model="MPU-6050 rev C"), {"report": 2}),
     ]

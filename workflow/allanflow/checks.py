@@ -40,6 +40,7 @@ class Policy:
     spike_mads: float = 8.0
     stuck_min_s: float = 10.0
     motion_factor: float = 10.0
+    temp_span_warn_c: float = 2.0  # as allanflow.temperature.DEFAULTS
     reorient_deg: float = 2.0  # still windows whose gravity points further apart than this: a reorientation
     overrides: tuple[tuple[str, str], ...] = ()
 
@@ -240,16 +241,24 @@ DEAD_SHARE = 0.9  # one value over this share of the record: the axis is dead, n
 def lag1_of_differences(y: np.ndarray) -> float:
     """Lag-1 autocorrelation of the first differences of (the first ROBUST_POINTS of) y: -0.5 for white
     noise, closer to 0 (or above) for an output low-pass filtered inside the sensor."""
-    d = np.diff(np.asarray(y[: ROBUST_POINTS + 1], dtype=np.float64))
+    d = _winsorized(np.diff(np.asarray(y[: ROBUST_POINTS + 1], dtype=np.float64)))
     d -= d.mean()
     power = float(np.dot(d, d))
     return float(np.dot(d[1:], d[:-1]) / power) if power > 0 else -0.5
 
 
+def _winsorized(z: np.ndarray, sigmas: float = 5.0) -> np.ndarray:
+    """z clipped at ``sigmas`` robust sigmas from its median: a reorientation's step or a spike would
+    otherwise dominate the power of the differences and pull their autocorrelation towards 0."""
+    centre = float(np.median(z))
+    spread = 1.4826 * float(np.median(np.abs(z - centre)))
+    return np.clip(z, centre - sigmas * spread, centre + sigmas * spread) if spread > 0 else z
+
+
 def lag1(y: np.ndarray) -> float:
     """Lag-1 autocorrelation of (the first ROBUST_POINTS of) y with its local median removed."""
     z = np.asarray(y[:ROBUST_POINTS], dtype=np.float64)
-    z = z - local_median(z)
+    z = _winsorized(z - local_median(z))
     power = float(np.dot(z, z))
     return float(np.dot(z[1:], z[:-1]) / power) if power > 0 else 0.0
 
@@ -404,12 +413,16 @@ def motion_check(events: set[int], t: np.ndarray, window: int, policy: Policy) -
     return [check("motion", "warn" if events else "pass", len(events), detail)]
 
 
-def temperature_check(temp: np.ndarray) -> dict:
+def temperature_check(temp: np.ndarray, policy: Policy) -> dict:
+    """The whole record's temperature: warns above ``temp_span_warn_c``; the analysed stretch is judged
+    (warn or fail, span and ramp) by the trim stage's ``temperature`` check."""
     k = max(1, temp.size // 20)
     drift = float(np.mean(temp[-k:]) - np.mean(temp[:k]))
     span = float(temp.max() - temp.min())
-    return check("temperature", "pass", span,
-                 f"range {temp.min():.2f} to {temp.max():.2f} degC, drift {drift:+.2f} degC start to end")  # fmt: skip
+    status = "warn" if span > policy.temp_span_warn_c else "pass"
+    return check("temperature:record", status, span,
+                 f"whole record {temp.min():.2f} to {temp.max():.2f} degC, drift {drift:+.2f} degC start to end "
+                 "(the analysed stretch is judged in 'temperature')")  # fmt: skip
 
 
 def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
@@ -474,7 +487,7 @@ def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
     out += gravity_checks(gravity_means or {}, sensor, policy)
     out += motion_check(moving, t, window, policy)
     if "temp_c" in samples.columns:
-        out.append(temperature_check(samples["temp_c"].to_numpy()))
+        out.append(temperature_check(samples["temp_c"].to_numpy(), policy))
     out = apply_policy(out, policy)
     segs = segments(t, gaps, nominal, meta, samples["line"].to_numpy(), policy) if t.size > 1 else []
     windows = {
