@@ -8,7 +8,8 @@ import numpy as np
 import polars as pl
 import pytest
 from allanflow.checks import Policy, run_checks
-from allanflow.fit import fit_session, kalibr_yaml, white_region
+from allanflow.exports import estimator_terms, kalibr_yaml
+from allanflow.fit import fit_session, white_region
 from allanflow.ingest import ingest
 from allanflow.simulate import NoiseTerms
 from allanflow.units import STANDARD_GRAVITY
@@ -70,7 +71,9 @@ def test_misfit_marks_every_term_a_bound_and_kalibr_says_so(filtered):
         assert any(e["tau_lo_s"] >= 50 and e["tau_hi_s"] <= 500 for e in excluded)
     else:
         assert not any(c["identifiable"] for c in noise["axes"]["ax"].values())
-        assert "upper bound" in kalibr_yaml({"session": "s", **noise}, RATE).split("accelerometer_noise_density")[1]
+        session = {"session": "s", **noise}
+        text = kalibr_yaml(session, estimator_terms(session, RATE))
+        assert "upper bound" in text.split("accelerometer_noise_density")[1]
 
 
 def test_white_region_is_found_on_a_minus_half_slope():
