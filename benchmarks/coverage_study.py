@@ -8,13 +8,16 @@ bound where the term is marked unidentifiable, how often the term was identifiab
 N within 10 % of the planted value.
 
     python benchmarks/coverage_study.py [--trials 100] [--boot 100] [--rows MPU6050:X A302EX:Z]
+    python benchmarks/coverage_study.py --trials 50 --start 50 --save b.json   # a half, then --merge a.json b.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from allanflow import study
@@ -32,7 +35,7 @@ def covered(fitted: dict, truth: float) -> bool:
     return fitted["lo"] <= truth <= fitted["hi"]
 
 
-def run_rows(rows: list[tuple[str, str]], trials: int, boot: int) -> dict[tuple[str, str], dict[str, dict]]:
+def run_rows(rows: list[tuple[str, str]], trials: range, boot: int) -> dict[tuple[str, str], dict[str, dict]]:
     """Per row and term: hits, identifiable count and estimate/truth ratios over the trials.
 
     Each trial's rows are fitted together as the axes of one session are (fit.fit_session): one bootstrap
@@ -42,7 +45,7 @@ def run_rows(rows: list[tuple[str, str]], trials: int, boot: int) -> dict[tuple[
     rate = 1.0 / study.SAMPLE_INTERVAL_S
     truths = {r: NoiseTerms(**study.table2_si(r[0])[study.AXES[r[1]]]) for r in rows}
     out = {r: {t: {"hits": 0, "identified": 0, "ratios": []} for t in TERMS} for r in rows}
-    for trial in range(trials):
+    for trial in trials:
         tables = []
         for k, r in enumerate(rows):
             y = noise_series(N_SAMPLES, rate, truths[r], np.random.default_rng([20_000 + trial, k]))
@@ -50,7 +53,7 @@ def run_rows(rows: list[tuple[str, str]], trials: int, boot: int) -> dict[tuple[
             tables.append(table.rename({"dev": "adev", "dev_lo": "adev_lo", "dev_hi": "adev_hi"}))
         fits = [point_fit(t) for t in tables]
         fitted = [profile_intervals(f, ratio) for f, ratio in zip(fits, bootstrap_ratios(fits, boot, trial))]
-        print(f"trial {trial + 1}/{trials}", file=sys.stderr, flush=True)
+        print(f"trial {trial}", file=sys.stderr, flush=True)
         for r, result in zip(rows, fitted):
             for term in TERMS:
                 value, c = getattr(truths[r], term), result[term]
@@ -60,33 +63,64 @@ def run_rows(rows: list[tuple[str, str]], trials: int, boot: int) -> dict[tuple[
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=100)
-    parser.add_argument("--boot", type=int, default=N_BOOT)
-    rows = [f"{s}:{a}" for (s, a) in study.table2()]
-    parser.add_argument("--rows", nargs="*", default=rows, help="sensor:axis rows of Table 2")
-    args = parser.parse_args()
-    start = time.perf_counter()
+def print_table(results: dict, trials: int, seconds: float) -> None:
+    """The coverage table: one line per row, then the totals."""
     total_hits = total = n_close = 0
-    print(f"{args.trials} trials per row, {args.boot} bootstrap draws; cell: covered/trials (identifiable), "
-          "estimate/truth median [16-84 %]")  # fmt: skip
-    rows = [tuple(row.split(":")) for row in args.rows]
-    results = run_rows(rows, args.trials, args.boot)
+    print(f"{trials} trials per row; cell: covered/trials (identifiable), estimate/truth median [16-84 %]")
     for (sensor, axis), result in results.items():
         cells = []
         for term in TERMS:
             r = result[term]
-            ratios = np.array(r["ratios"])
-            lo, med, hi = np.percentile(ratios, [16, 50, 84])
-            cells.append(f"{term} {r['hits']:3d}/{args.trials} ({r['identified']:3d}) {med:5.2f} [{lo:4.2f},{hi:4.2f}]")
+            lo, med, hi = np.percentile(np.array(r["ratios"]), [16, 50, 84])
+            cells.append(f"{term} {r['hits']:3d}/{trials} ({r['identified']:3d}) {med:5.2f} [{lo:4.2f},{hi:4.2f}]")
             total_hits += r["hits"]
-            total += args.trials
+            total += trials
         close = int(np.sum(np.abs(np.array(result["N"]["ratios"]) - 1) <= 0.10))
         n_close += close
-        print(f"{sensor:7s} {axis}  " + "  ".join(cells) + f"  | N within 10 %: {close}/{args.trials}", flush=True)
+        print(f"{sensor:7s} {axis}  " + "  ".join(cells) + f"  | N within 10 %: {close}/{trials}")
     print(f"all (axis, term) truths covered: {total_hits}/{total} = {total_hits / total:.1%}; "
-          f"N within 10 %: {n_close}/{args.trials * len(args.rows)}; {time.perf_counter() - start:.0f} s")  # fmt: skip
+          f"N within 10 %: {n_close}/{trials * len(results)}; {seconds:.0f} s")  # fmt: skip
+
+
+def merge(paths: list[str]) -> tuple[dict, int, float]:
+    """Results saved by several runs over disjoint trials (``--start``, ``--save``), added up."""
+    results, trials, seconds = {}, 0, 0.0
+    for path in paths:
+        saved = json.loads(Path(path).read_text())
+        trials += saved["trials"]
+        seconds += saved["seconds"]
+        for key, terms in saved["results"].items():
+            row = results.setdefault(
+                tuple(key.split(":")), {t: {"hits": 0, "identified": 0, "ratios": []} for t in TERMS}
+            )
+            for term, r in terms.items():
+                for name in ("hits", "identified", "ratios"):
+                    row[term][name] += r[name]
+    return results, trials, seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=100)
+    parser.add_argument("--start", type=int, default=0, help="first trial (seed) index, to split a run")
+    parser.add_argument("--boot", type=int, default=N_BOOT)
+    rows = [f"{s}:{a}" for (s, a) in study.table2()]
+    parser.add_argument("--rows", nargs="*", default=rows, help="sensor:axis rows of Table 2")
+    parser.add_argument("--save", help="also write the counts as JSON (for --merge)")
+    parser.add_argument("--merge", nargs="*", help="print the table of saved runs added up, and run nothing")
+    args = parser.parse_args()
+    if args.merge:
+        print_table(*merge(args.merge))
+        return
+    start = time.perf_counter()
+    rows = [tuple(row.split(":")) for row in args.rows]
+    results = run_rows(rows, range(args.start, args.start + args.trials), args.boot)
+    seconds = time.perf_counter() - start
+    print(f"{args.boot} bootstrap draws, trials {args.start}..{args.start + args.trials - 1}")
+    print_table(results, args.trials, seconds)
+    if args.save:
+        saved = {"trials": args.trials, "seconds": seconds, "results": {":".join(k): v for k, v in results.items()}}
+        Path(args.save).write_text(json.dumps(saved))
 
 
 if __name__ == "__main__":
