@@ -175,5 +175,8 @@ def test_the_studys_method_explains_only_a_value_it_lands_near():
     assert "procedure on this data gives 1.1" in replay.explain("N", 1.0, fit, paper=1.1)
     assert replay.explain("N", 1.0, fit, paper=1.8) is None  # nearer this run's interval than the print
     assert replay.explain("N", 1.0, fit, paper=2.0) is None
+    assert replay.explain("N", 1.0, fit, paper=1e-3) is None  # far below both: says nothing about the print
+    bound_k = {"value": 0.0, "lo": 0.0, "hi": 40.0, "identifiable": False}
+    assert "face value" not in (replay.explain("K", 44.7, bound_k, paper=1.7) or "")  # a bound cannot match
     bound = {"value": 0.1, "lo": 0.0, "hi": 0.5, "identifiable": False}
-    assert "would dominate" in replay.explain("B", 1.0, bound, paper=None)
+    assert "would most likely show" in replay.explain("B", 1.0, bound, paper=None)

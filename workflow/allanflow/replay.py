@@ -37,7 +37,8 @@ def in_study_units(term: str, fitted: dict) -> dict:
 def explain(term: str, printed: float, fit: dict, paper: float | None) -> str | None:
     """Why a printed value lies outside this run's interval (study units), where the errata tell."""
     face_value = printed * study.FACE_VALUE_SI[term] / study.TO_SI[term]
-    if face_value != printed and fit["lo"] <= face_value <= fit["hi"]:
+    resolved = fit["identifiable"] and fit["lo"] > 0  # an interval, not a bound, can say what matches
+    if face_value != printed and resolved and fit["lo"] <= face_value <= fit["hi"]:
         erratum = next(e for e in study.ERRATA if e.term == term)
         return (f"the data match the printed {term} read at face value ({face_value:.3g} as the study prints): "
                 f"{erratum.effect}")  # fmt: skip
@@ -47,16 +48,18 @@ def explain(term: str, printed: float, fit: dict, paper: float | None) -> str | 
         return (f"the study's procedure on this data gives {paper:.3g}, also {side} the interval: its unweighted "
                 "least squares on the deviation, not the sensor, makes the difference")  # fmt: skip
     if not fit["identifiable"] and side == "above":
-        return "a term this large would dominate part of this record's curve, and it does not"
+        return "above the 95 % bound: a term this large would most likely show in this record's curve"
     return None
 
 
 def _method_explains(printed: float, paper: float, edge: float, side: str) -> bool:
-    """The study's procedure on this data lands outside the interval on the printed value's side and
-    nearer the printed value (in ratio) than the interval's edge: its method, not the data, departs."""
+    """The study's procedure on this data lands outside the interval on the printed value's side, nearer
+    the printed value (in ratio) than the interval's edge, and nearer than the printed value is to the
+    edge: its method, not the data, departs."""
     if not (paper > edge if side == "above" else paper < edge) or paper <= 0 or printed <= 0 or edge <= 0:
         return False
-    return abs(math.log(paper / printed)) < abs(math.log(paper / edge))
+    miss = abs(math.log(paper / printed))
+    return miss < abs(math.log(paper / edge)) and miss < abs(math.log(printed / edge))
 
 
 def row(sensor: str, axis: str, term: str, fitted: dict, paper: float | None) -> dict:
