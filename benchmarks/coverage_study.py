@@ -35,7 +35,9 @@ def covered(fitted: dict, truth: float) -> bool:
     return fitted["lo"] <= truth <= fitted["hi"]
 
 
-def run_rows(rows: list[tuple[str, str]], trials: range, boot: int) -> dict[tuple[str, str], dict[str, dict]]:
+def run_rows(
+    rows: list[tuple[str, str]], trials: range, boot: int, after_trial=None
+) -> dict[tuple[str, str], dict[str, dict]]:
     """Per row and term: hits, identifiable count and estimate/truth ratios over the trials.
 
     Each trial's rows are fitted together as the axes of one session are (fit.fit_session): one bootstrap
@@ -60,6 +62,8 @@ def run_rows(rows: list[tuple[str, str]], trials: range, boot: int) -> dict[tupl
                 out[r][term]["hits"] += covered(c, value)
                 out[r][term]["identified"] += c["identifiable"]
                 out[r][term]["ratios"].append(c["value"] / value)
+        if after_trial is not None:
+            after_trial(out, trial - trials.start + 1)
     return out
 
 
@@ -114,13 +118,16 @@ def main() -> None:
         return
     start = time.perf_counter()
     rows = [tuple(row.split(":")) for row in args.rows]
-    results = run_rows(rows, range(args.start, args.start + args.trials), args.boot)
-    seconds = time.perf_counter() - start
+
+    def save(results: dict, done: int) -> None:  # after every trial, so a long run can be stopped and merged
+        if args.save:
+            saved = {"trials": done, "seconds": time.perf_counter() - start,
+                     "results": {":".join(k): v for k, v in results.items()}}  # fmt: skip
+            Path(args.save).write_text(json.dumps(saved))
+
+    results = run_rows(rows, range(args.start, args.start + args.trials), args.boot, save)
     print(f"{args.boot} bootstrap draws, trials {args.start}..{args.start + args.trials - 1}")
-    print_table(results, args.trials, seconds)
-    if args.save:
-        saved = {"trials": args.trials, "seconds": seconds, "results": {":".join(k): v for k, v in results.items()}}
-        Path(args.save).write_text(json.dumps(saved))
+    print_table(results, args.trials, time.perf_counter() - start)
 
 
 if __name__ == "__main__":
