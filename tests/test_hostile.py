@@ -131,7 +131,8 @@ def test_a_failure_after_trim_is_the_sessions_status_to_the_end(built, tmp_path)
     config["qc"]["policy"] = {"resolution": "warn", "stuck": "warn"}  # let the dead sensor through the checks
     (root / "config.yaml").write_text(yaml.safe_dump(config, allow_unicode=True))
     result = snakemake(root)
-    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.returncode == 1, result.stderr[-2000:]  # every job ran; the failed session fails the run
+    assert "flat" in result.stdout + result.stderr
     noise = json.loads((root / "results" / "flat" / "noise.json").read_text())
     assert noise["status"] == "fail" and noise["stage"] == "fit" and "zero" in noise["reason"]
     page = (root / "results" / "flat" / "report.html").read_text()
@@ -194,7 +195,7 @@ def test_memory_bombs_stay_bounded_and_say_why(tmp_path, repo):
     }
     (root / "config.yaml").write_text(yaml.safe_dump(config))
     result = snakemake(root)
-    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.returncode == 1, result.stderr[-2000:]  # the garbage session fails the run (fail_run_on)
     peaks = {}
     for tsv in (root / "results" / "benchmarks").rglob("*.tsv"):
         peaks[f"{tsv.parent.name}/{tsv.stem}"] = pl.read_csv(tsv, separator="\t")["max_rss"][0]
