@@ -7,6 +7,7 @@ import gzip
 import numpy as np
 import pytest
 from allanflow.ingest import IngestError, ingest
+from allanflow.simulate import PROFILES, simulate_session, write_mpu6050_log
 from allanflow.units import STANDARD_GRAVITY
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -461,3 +462,14 @@ def test_out_of_range_fields_are_rejected(tmp_path):
     result = ingest(write(tmp_path, "r.log", "\n".join([HEADER, *rows]) + "\n"), MPU)
     assert [r[1] for r in result.rejects] == ["field 'az_raw' is out of range"]
     assert np.isfinite(result.samples["az"].to_numpy()).all()
+
+
+def test_an_over_long_line_is_a_reject_and_a_warning(tmp_path):
+    """One line past limits.max_line_bytes can hold most of a file's bytes: it is never a silent pass."""
+    session = simulate_session(PROFILES["mpu6050"], 600, 5.0, seed=1)
+    write_mpu6050_log(tmp_path / "m.log", session, seed=1)
+    lines = (tmp_path / "m.log").read_bytes().split(b"\n")
+    (tmp_path / "x.log").write_bytes(b"\n".join([*lines[:500], b"7" * (2 << 20), *lines[500:]]))
+    result = ingest(tmp_path / "x.log", {"format": "mpu6050-serial", "accel_range_g": 2})
+    assert any(r[1].startswith("line too long") for r in result.rejects)
+    assert any("limits.max_line_bytes" in w for w in result.meta["warnings"])

@@ -25,6 +25,7 @@ from allanflow.tables import (
     DUPLICATE,
     HOST_STAMP,
     NUMBER,
+    TOO_LONG_PREFIX,
     IngestError,
     Layout,
     LineStore,
@@ -356,6 +357,7 @@ class _Assembler:
     def __init__(self, path: Path, layout: Layout, sensor: dict, meta: dict, on_samples, on_rejects, limits) -> None:
         self.path, self.layout, self.meta, self.limits = path, layout, meta, limits
         self.on_samples, self.on_rejects = on_samples, on_rejects
+        self.n_too_long = 0
         self.rate_hz = sensor.get("rate_hz") or meta.get("rate_hz_header")
         self.host_time = MidnightUnwrap() if layout.host_time and "t" not in layout.quantities else None
         self.bursts = BurstRetimer()  # host stamps shared by a USB burst of lines: each line keeps its sample
@@ -401,6 +403,7 @@ class _Assembler:
 
     def _emit_rejects(self, store: LineStore, lines: np.ndarray, reasons: list[str]) -> None:
         """The chunk's rejects as frames of REJECT_BATCH rows, their text taken from the chunk."""
+        self.n_too_long += sum(reason.startswith(TOO_LONG_PREFIX) for reason in reasons)
         for at in range(0, lines.size, REJECT_BATCH):
             part = lines[at : at + REJECT_BATCH]
             texts = [_line_text(store, int(line) - 1) for line in part]
@@ -486,6 +489,10 @@ class _Assembler:
     def finish(self) -> dict:
         """The file's metadata; raises IngestError when the file did not read as this format."""
         counts, path = self.counts, self.path
+        if self.n_too_long:  # one such line can hold most of the file's bytes: never a silent pass
+            self.meta.setdefault("warnings", []).append(
+                f"{self.n_too_long} line(s) longer than limits.max_line_bytes rejected unread (see rejects.csv)"
+            )
         n, n_rejects = counts["n_data_lines"], counts["n_rejects"]
         if n == 0:
             raise IngestError(f"{path}: no data line could be read ({n_rejects} rejected lines)")

@@ -41,6 +41,7 @@ GZIP_MAGIC = b"\x1f\x8b"
 # An over-long line is replaced in the stream by this marker, its length and its first bytes (NUL
 # bytes cannot be part of a text line, so the marker never meets real data).
 TOO_LONG = b"\x00too-long\x00"
+TOO_LONG_PREFIX = "line too long"  # the start of such a line's reject reason
 HEAD_TEXT = 4 * MAX_REJECT_TEXT  # bytes of an over-long line kept for its reject's text
 
 
@@ -138,7 +139,7 @@ def too_long_reason(raw: bytes) -> str | None:
     if not raw.startswith(TOO_LONG):
         return None
     length = int(raw[len(TOO_LONG) :].split(b"\x00", 1)[0])
-    return f"line too long ({length:,} bytes; limits.max_line_bytes)"
+    return f"{TOO_LONG_PREFIX} ({length:,} bytes; limits.max_line_bytes)"
 
 
 def reject_text(raw: bytes, text: str | None) -> str:
