@@ -13,7 +13,7 @@ from allanflow.configedit import add_session, session_id_of
 from allanflow.errors import ConfigError
 from conftest import REPO
 
-DEMO_RAW = ("mpu6050_a.log.gz", "mpu6050_b.log.gz", "a302ex_a.txt.gz", "a302ex_b.txt.gz")
+DEMO_RAW = tuple(sorted(path.name for path in (REPO / "raw").iterdir()))
 
 
 @pytest.fixture
@@ -40,7 +40,8 @@ def test_a_new_sensor_goes_at_the_end_of_the_sensors(project):
     before = config.read_text()
     add_session(config, "raw/unit_c.log.gz", "rosimu", session="run7", new_sensor={"format": "rosbag", "topic": "/imu"})
     text = config.read_text()
-    assert "    format: beedata\n  rosimu:\n    format: rosbag\n    topic: /imu\n\nsessions:" in text
+    assert "\n  rosimu:\n    format: rosbag\n    topic: /imu\n\nsessions:" in text
+    assert text.index("\n  a302ex:") < text.index("\n  rosimu:")  # after the last sensor
     assert all(line in text.splitlines() for line in before.splitlines())
 
 
@@ -78,12 +79,12 @@ def test_a_wrong_value_gets_the_workflows_error_and_leaves_the_file(project):
         (
             "raw/unit_c.log.gz",
             {"sensor": "mpu6050", "session": "bad id"},
-            "config: sessions: id 'bad id' may only hold A-Z a-z 0-9 _ . -",
+            "config: sessions: id 'bad id' may only hold A-Z a-z 0-9 _ . - (at most 64, not starting with . or -)",
         ),
         (
             "raw/unit_c.log.gz",
             {"sensor": "x", "new_sensor": {"format": "csv"}},
-            "config: sensors.x.columns: required for format csv",
+            "config: sensors.x.columns: required for format csv (or a preset:)",
         ),
     ],
 )
