@@ -249,11 +249,10 @@ def test_usb_bursts_keep_every_line_timed_from_the_mean_rate(tmp_path):
 
 
 def test_schema_defaults_are_the_code_defaults():
-    import yaml
-    from allanflow.config import SCHEMA_PATH
+    from allanflow.config import schema
     from allanflow.temperature import DEFAULTS
 
-    qc = yaml.safe_load(SCHEMA_PATH.read_text())["properties"]["qc"]["properties"]
+    qc = schema()["properties"]["qc"]["properties"]
     policy = Policy()
     for key in ("jitter_off_warn_share", "rate_fail_factor", "held_warn_share", "lowpass_r1_tolerance", "reorient_deg"):
         assert qc[key]["default"] == getattr(policy, key), key

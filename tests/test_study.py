@@ -165,7 +165,7 @@ def test_replay_sections_render_with_escaped_text():
     curves = {a: [(s["sensor"], s["session"], tau, 1e-3 / np.sqrt(tau)) for s in sessions] for a in ("ax", "ay", "az")}
     section = replay.comparison_section(sessions, noises, curves, pooled)
     assert section["figure"].startswith("data:image/png;base64,")
-    html = render(sessions, noise_table(noises), curves, section)
+    html = render(sessions, noise_table(noises), curves, study=section)
     assert "The study's Table 2, replayed" in html and "&lt;b&gt;x&lt;/b&gt;" in html
     assert html.count('badge pass">inside') == 30 and "Errata" in html and "Fig. 2" in html
 
