@@ -141,6 +141,15 @@ def test_a_failure_after_trim_is_the_sessions_status_to_the_end(built, tmp_path)
     assert "flat" in comparison and "fit: the Allan deviation is zero" in comparison
 
 
+def assert_same_outputs(root, built):
+    """Every session file of ``root`` equals the clean run's, byte for byte."""
+    for session in ("m1", "m2", "b1"):
+        for name in SESSION_FILES:
+            assert (root / "results" / session / name).read_bytes() == (
+                built / "results" / session / name
+            ).read_bytes(), (session, name)
+
+
 def small_disk():
     """Files of at most 256 KB: writing past that fails with EFBIG, as on a full disk."""
     resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 18, 1 << 18))
@@ -157,11 +166,7 @@ def test_a_full_disk_fails_the_run_and_a_rerun_with_space_gives_the_clean_output
         assert "File too large" not in qc.read_text()
     again = snakemake(root)
     assert again.returncode == 0, again.stderr[-2000:]
-    for session in ("m1", "m2", "b1"):
-        for name in SESSION_FILES:
-            assert (root / "results" / session / name).read_bytes() == (
-                built / "results" / session / name
-            ).read_bytes(), (session, name)
+    assert_same_outputs(root, built)
 
 
 def garbage_bomb(path: Path, good: bytes) -> None:
@@ -268,8 +273,4 @@ def test_a_plain_rerun_after_kill_9_completes(built, tmp_path, repo):
     assert list((root / ".snakemake" / "locks").glob("*.lock"))  # what used to stop the next run
     again = snakemake(root)
     assert again.returncode == 0, again.stderr[-2000:]
-    for session in ("m1", "m2", "b1"):
-        for name in SESSION_FILES:
-            assert (root / "results" / session / name).read_bytes() == (
-                built / "results" / session / name
-            ).read_bytes(), (session, name)
+    assert_same_outputs(root, built)

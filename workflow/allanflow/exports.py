@@ -69,6 +69,12 @@ class EstimatorTerms:
     inflate_walk: float
     notes: dict  # key -> comment (axis, bound, placeholder)
 
+    def value(self, kalibr_key: str) -> float:
+        """The density Kalibr names ``kalibr_key`` (accelerometer_noise_density, ...)."""
+        sensor, kind = kalibr_key.split("_", 1)
+        prefix = "accel" if sensor == "accelerometer" else "gyro"
+        return getattr(self, f"{prefix}_{'noise' if kind == 'noise_density' else 'walk'}")
+
     def discrete(self) -> dict[str, float]:
         """Discrete-time standard deviations at the sample rate (formulas in the module docstring)."""
         root_f, root_dt = math.sqrt(self.rate_hz), math.sqrt(1.0 / self.rate_hz)
@@ -150,6 +156,11 @@ def openvins_yaml(noise: dict, terms: EstimatorTerms) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _noted(terms: EstimatorTerms, keys: dict[str, str]) -> list[str]:
+    """``key: value  # note`` lines, each key of a tool's file mapped to the Kalibr parameter it holds."""
+    return [f"{key}: {_real(terms.value(kalibr_key))}  # {terms.notes[kalibr_key]}" for key, kalibr_key in keys.items()]
+
+
 def vins_yaml(noise: dict, terms: EstimatorTerms, gravity: float) -> str:
     """The IMU block of a VINS-Mono/VINS-Fusion config (read with OpenCV's FileStorage)."""
     lines = [
@@ -158,11 +169,8 @@ def vins_yaml(noise: dict, terms: EstimatorTerms, gravity: float) -> str:
         FRAGMENT,
         f"imu_topic: {json.dumps(terms.rostopic)}",
     ]
-    for key, value, source in (("acc_n", terms.accel_noise, "accelerometer_noise_density"),
-                               ("gyr_n", terms.gyro_noise, "gyroscope_noise_density"),
-                               ("acc_w", terms.accel_walk, "accelerometer_random_walk"),
-                               ("gyr_w", terms.gyro_walk, "gyroscope_random_walk")):  # fmt: skip
-        lines.append(f"{key}: {_real(value)}  # {terms.notes[source]}")
+    lines += _noted(terms, {"acc_n": "accelerometer_noise_density", "gyr_n": "gyroscope_noise_density",
+                            "acc_w": "accelerometer_random_walk", "gyr_w": "gyroscope_random_walk"})  # fmt: skip
     lines.append(f"g_norm: {gravity:.6f}")
     return "\n".join(lines) + "\n"
 
@@ -170,11 +178,8 @@ def vins_yaml(noise: dict, terms: EstimatorTerms, gravity: float) -> str:
 def orbslam3_yaml(noise: dict, terms: EstimatorTerms) -> str:
     """ORB-SLAM3's ``IMU.*`` settings (OpenCV FileStorage YAML; every value a real, as its reader demands)."""
     lines = ["%YAML:1.0", *_header("ORB-SLAM3", noise, terms), FRAGMENT + " (IMU.T_b_c1 comes from your calibration)"]
-    for key, value, source in (("IMU.NoiseGyro", terms.gyro_noise, "gyroscope_noise_density"),
-                               ("IMU.NoiseAcc", terms.accel_noise, "accelerometer_noise_density"),
-                               ("IMU.GyroWalk", terms.gyro_walk, "gyroscope_random_walk"),
-                               ("IMU.AccWalk", terms.accel_walk, "accelerometer_random_walk")):  # fmt: skip
-        lines.append(f"{key}: {_real(value)}  # {terms.notes[source]}")
+    lines += _noted(terms, {"IMU.NoiseGyro": "gyroscope_noise_density", "IMU.NoiseAcc": "accelerometer_noise_density",
+                            "IMU.GyroWalk": "gyroscope_random_walk", "IMU.AccWalk": "accelerometer_random_walk"})  # fmt: skip
     lines.append(f"IMU.Frequency: {terms.rate_hz:.6f}")
     return "\n".join(lines) + "\n"
 
