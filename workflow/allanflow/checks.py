@@ -413,16 +413,16 @@ def motion_check(events: set[int], t: np.ndarray, window: int, policy: Policy) -
     return [check("motion", "warn" if events else "pass", len(events), detail)]
 
 
-def temperature_check(temp: np.ndarray, policy: Policy) -> dict:
-    """The whole record's temperature: warns above ``temp_span_warn_c``; the analysed stretch is judged
-    (warn or fail, span and ramp) by the trim stage's ``temperature`` check."""
+def temperature_check(temp: np.ndarray) -> dict:
+    """The whole record's temperature, for the record: it includes the warm-up and any stretch the trim
+    cuts, so it sets no status of its own. The analysed stretch is judged (warn or fail, by span and
+    ramp) by the trim stage's ``temperature`` check."""
     k = max(1, temp.size // 20)
     drift = float(np.mean(temp[-k:]) - np.mean(temp[:k]))
     span = float(temp.max() - temp.min())
-    status = "warn" if span > policy.temp_span_warn_c else "pass"
-    return check("temperature:record", status, span,
+    return check("temperature:record", "pass", span,
                  f"whole record {temp.min():.2f} to {temp.max():.2f} degC, drift {drift:+.2f} degC start to end "
-                 "(the analysed stretch is judged in 'temperature')")  # fmt: skip
+                 "(with the warm-up; the analysed stretch is judged in 'temperature')")  # fmt: skip
 
 
 def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
@@ -487,7 +487,7 @@ def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
     out += gravity_checks(gravity_means or {}, sensor, policy)
     out += motion_check(moving, t, window, policy)
     if "temp_c" in samples.columns:
-        out.append(temperature_check(samples["temp_c"].to_numpy(), policy))
+        out.append(temperature_check(samples["temp_c"].to_numpy()))
     out = apply_policy(out, policy)
     segs = segments(t, gaps, nominal, meta, samples["line"].to_numpy(), policy) if t.size > 1 else []
     windows = {
