@@ -62,3 +62,12 @@ def test_cli_summary_sets_the_exit_status(results, tmp_path, monkeypatch, capsys
     assert main(["summary", f"--results={results}"]) == 0  # the config's fail_run_on: fail, the default
     assert main(["summary", f"--results={results}", "--fail-run-on=warn"]) == 1
     assert "odd              WARN" in capsys.readouterr().out
+
+
+def test_a_failure_after_the_trim_is_the_sessions_status(tmp_path):
+    session_files(tmp_path, "late", "pass")
+    failed = {"status": "fail", "stage": "fit", "reason": "the Allan deviation is zero on every axis", "axes": {}}
+    (tmp_path / "late" / "noise.json").write_text(json.dumps(failed))
+    (row,) = collect(tmp_path, ["late"])
+    assert row["status"] == "fail" and row["reasons"] == ["fit: the Allan deviation is zero on every axis"]
+    assert exit_code([row], "fail") == 1

@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from allanflow.headline import axis_headlines, status_reasons
+from allanflow.status import session_status
 
 FAIL_RUN_ON = ("fail", "warn", "never")
 STATUS_RANK = {"pass": 0, "warn": 1, "fail": 2}
@@ -29,9 +30,10 @@ def session_summary(results_dir: str | Path, session: str, sensor: dict | None =
         noise = json.loads((folder / "noise.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         noise = {}
-    reasons = status_reasons(qc)
+    final = session_status(qc, noise)  # a failure after the trim (allan, fit) is the session's status too
+    reasons = status_reasons({**qc, "status": final["status"], "reasons": final["reasons"]})
     report = folder / "report.html"
-    return {"session": session, "sensor": qc.get("sensor"), "status": qc.get("status", "fail"), "reasons": reasons,
+    return {"session": session, "sensor": qc.get("sensor"), "status": final["status"], "reasons": reasons,
             "axes": axis_headlines(noise, sensor or {}, ("N", "B")),
             "report": str(report) if report.is_file() else None}  # fmt: skip
 
