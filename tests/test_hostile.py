@@ -216,7 +216,8 @@ def test_memory_bombs_stay_bounded_and_say_why(tmp_path, repo):
     assert long_rows.height == 1 and "209,715,200 bytes" in long_rows["reason"][0]
     assert long_rows["line"][0] == 3001 and long_rows["text"][0].startswith("7777")
     longline = json.loads((root / "results" / "longline" / "qc.json").read_text())
-    assert longline["status"] == "warn" and any("limits.max_line_bytes" in r for r in longline["reasons"])
+    warned = [c["detail"] for c in longline["checks"] if c["status"] == "warn"]
+    assert longline["status"] == "warn" and any("limits.max_line_bytes" in d for d in warned), warned
     print("peak RSS (MB) per job:", json.dumps(peaks, sort_keys=True))
 
 
