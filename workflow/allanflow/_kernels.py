@@ -17,6 +17,37 @@ from allanflow.tables import FLAG_BACKWARDS, FLAG_REPEAT, FLAG_RESET, FLAG_WRAP,
 BLOCK_POINTS = 1 << 15
 
 
+@njit(fastmath=True, cache=True)
+def _second_difference_squares(x, lo, end, m):  # pragma: no cover - compiled
+    """Sum over i in [lo, end) of (x[i+2m] - 2 x[i+m] + x[i])^2.
+
+    Read through three views indexed from 0: numba then knows no index is negative, drops its
+    wrap-around check and LLVM vectorises the loop (about 4x faster than indexing x[i + m]).
+    """
+    a = x[lo:end]
+    b = x[lo + m : end + m]
+    c = x[lo + 2 * m : end + 2 * m]
+    s = 0.0
+    for j in range(a.size):
+        d = c[j] - 2.0 * b[j] + a[j]
+        s += d * d
+    return s
+
+
+@njit(fastmath=True, cache=True)
+def _third_difference_squares(x, lo, end, m):  # pragma: no cover - compiled
+    """Sum over i in [lo, end) of (x[i+3m] - 3 x[i+2m] + 3 x[i+m] - x[i])^2 (see the second difference)."""
+    a = x[lo:end]
+    b = x[lo + m : end + m]
+    c = x[lo + 2 * m : end + 2 * m]
+    e = x[lo + 3 * m : end + 3 * m]
+    s = 0.0
+    for j in range(a.size):
+        d = e[j] - 3.0 * c[j] + 3.0 * b[j] - a[j]
+        s += d * d
+    return s
+
+
 @njit(parallel=True, fastmath=True, cache=True)
 def overlapping_diff_sums(x, ms, order):  # pragma: no cover - compiled
     """Sum over every start i of the squared ``order``-th difference of x at lag m (2: Allan, 3: Hadamard).
@@ -33,16 +64,12 @@ def overlapping_diff_sums(x, ms, order):  # pragma: no cover - compiled
         for k in range(ms.size):
             m = ms[k]
             end = min(hi, n - order * m)
-            s = 0.0
+            if end <= lo:
+                continue
             if order == 2:
-                for i in range(lo, end):
-                    d = x[i + 2 * m] - 2.0 * x[i + m] + x[i]
-                    s += d * d
+                partial[b, k] = _second_difference_squares(x, lo, end, m)
             else:
-                for i in range(lo, end):
-                    d = x[i + 3 * m] - 3.0 * x[i + 2 * m] + 3.0 * x[i + m] - x[i]
-                    s += d * d
-            partial[b, k] = s
+                partial[b, k] = _third_difference_squares(x, lo, end, m)
     return partial.sum(axis=0)
 
 
@@ -169,46 +196,133 @@ def lag1_of_differenced_residual(z, coef, d):  # pragma: no cover - compiled
     return num / den if den > 0 else 0.0
 
 
+# Four blocks are summed in lockstep, one running sum each: independent chains keep the adder busy
+# while each block is still summed in index order (so the sums, and the phase, do not change).
+LANES = 4
+
+
+@njit(cache=True)
+def _sum_one(y, scale, shift):  # pragma: no cover - compiled
+    s = 0.0
+    for i in range(y.size):
+        s += y[i] * scale - shift
+    return s
+
+
+@njit(cache=True)
+def _sum_four(y0, y1, y2, y3, scale, shift):  # pragma: no cover - compiled
+    """_sum_one of four equally long blocks, in lockstep."""
+    s0 = s1 = s2 = s3 = 0.0
+    for i in range(y0.size):
+        s0 += y0[i] * scale - shift
+        s1 += y1[i] * scale - shift
+        s2 += y2[i] * scale - shift
+        s3 += y3[i] * scale - shift
+    return s0, s1, s2, s3
+
+
 @njit(parallel=True, cache=True)
-def _partial_sums(y, shift):  # pragma: no cover - compiled
-    """Sum of y - shift over each fixed block of BLOCK_POINTS samples."""
+def block_sums(y, scale, shift):  # pragma: no cover - compiled
+    """Sum of y * scale - shift over each fixed block of BLOCK_POINTS samples, each in index order.
+
+    ``scale`` is a power of two (exact), so the sums of scaled data are the scaled sums.
+    """
     n = y.size
     n_blocks = (n + BLOCK_POINTS - 1) // BLOCK_POINTS
+    n_quads = (n // BLOCK_POINTS) // LANES
     out = np.zeros(n_blocks)
-    for b in prange(n_blocks):
-        s = 0.0
-        for i in range(b * BLOCK_POINTS, min(n, (b + 1) * BLOCK_POINTS)):
-            s += y[i] - shift
-        out[b] = s
+    for q in prange(n_quads):
+        lo = q * LANES * BLOCK_POINTS
+        b = BLOCK_POINTS
+        s0, s1, s2, s3 = _sum_four(y[lo : lo + b], y[lo + b : lo + 2 * b], y[lo + 2 * b : lo + 3 * b],
+                                   y[lo + 3 * b : lo + 4 * b], scale, shift)  # fmt: skip
+        out[q * LANES] = s0
+        out[q * LANES + 1] = s1
+        out[q * LANES + 2] = s2
+        out[q * LANES + 3] = s3
+    for k in prange(n_blocks - n_quads * LANES):
+        blk = n_quads * LANES + k
+        out[blk] = _sum_one(y[blk * BLOCK_POINTS : min(n, (blk + 1) * BLOCK_POINTS)], scale, shift)
     return out
 
 
 @njit(parallel=True, cache=True)
-def integrate_mean_free(y, tau0, mean, block_sums):  # pragma: no cover - compiled
-    """x[0] = 0, x[k] = tau0 * sum(y[:k] - mean), float64; blocks integrate in parallel from offsets
-    given by ``block_sums`` (sums of y - mean over the same fixed blocks, so the offsets carry no
-    gravity-sized cancellation and the result never depends on the thread count)."""
+def peak_magnitude(y):  # pragma: no cover - compiled
+    """max |y| (a NaN is never the maximum: finiteness is judged from the block sums)."""
     n = y.size
-    n_blocks = block_sums.size
+    n_blocks = (n + BLOCK_POINTS - 1) // BLOCK_POINTS
+    peaks = np.zeros(max(n_blocks, 1))
+    for blk in prange(n_blocks):
+        p = 0.0
+        for i in range(blk * BLOCK_POINTS, min(n, (blk + 1) * BLOCK_POINTS)):
+            a = abs(y[i])
+            if a > p:
+                p = a
+        peaks[blk] = p
+    return peaks.max()
+
+
+@njit(cache=True)
+def _integrate_one(y, x, start, scale, mean, tau0):  # pragma: no cover - compiled
+    """x[i] = tau0 * (start + running sum of y[:i+1] * scale - mean)."""
+    run = start
+    for i in range(y.size):
+        run += y[i] * scale - mean
+        x[i] = run * tau0
+
+
+@njit(cache=True)
+def _integrate_four(y0, y1, y2, y3, x0, x1, x2, x3, starts, scale, mean, tau0):  # pragma: no cover - compiled
+    """_integrate_one of four equally long blocks, in lockstep."""
+    r0, r1, r2, r3 = starts[0], starts[1], starts[2], starts[3]
+    for i in range(y0.size):
+        r0 += y0[i] * scale - mean
+        r1 += y1[i] * scale - mean
+        r2 += y2[i] * scale - mean
+        r3 += y3[i] * scale - mean
+        x0[i] = r0 * tau0
+        x1[i] = r1 * tau0
+        x2[i] = r2 * tau0
+        x3[i] = r3 * tau0
+
+
+@njit(parallel=True, cache=True)
+def integrate_mean_free(y, scale, tau0, mean, sums):  # pragma: no cover - compiled
+    """x[0] = 0, x[k] = tau0 * sum(y[:k] * scale - mean), float64; blocks integrate in parallel from
+    offsets given by ``sums`` (sums of y * scale - mean over the same fixed blocks, so the offsets carry
+    no gravity-sized cancellation and the result never depends on the thread count)."""
+    n = y.size
+    n_blocks = sums.size
     offsets = np.zeros(n_blocks)
     acc = 0.0
-    for b in range(n_blocks):
-        offsets[b] = acc
-        acc += block_sums[b]
+    for blk in range(n_blocks):
+        offsets[blk] = acc
+        acc += sums[blk]
     x = np.empty(n + 1)
     x[0] = 0.0
-    for b in prange(n_blocks):
-        run = offsets[b]
-        for i in range(b * BLOCK_POINTS, min(n, (b + 1) * BLOCK_POINTS)):
-            run += y[i] - mean
-            x[i + 1] = run * tau0
+    n_quads = (n // BLOCK_POINTS) // LANES
+    b = BLOCK_POINTS
+    for q in prange(n_quads):
+        lo = q * LANES * b
+        _integrate_four(y[lo : lo + b], y[lo + b : lo + 2 * b], y[lo + 2 * b : lo + 3 * b], y[lo + 3 * b : lo + 4 * b],
+                        x[lo + 1 : lo + b + 1], x[lo + b + 1 : lo + 2 * b + 1], x[lo + 2 * b + 1 : lo + 3 * b + 1],
+                        x[lo + 3 * b + 1 : lo + 4 * b + 1], offsets[q * LANES : q * LANES + LANES], scale, mean,
+                        tau0)  # fmt: skip
+    for k in prange(n_blocks - n_quads * LANES):
+        blk = n_quads * LANES + k
+        lo, hi = blk * b, min(n, (blk + 1) * b)
+        _integrate_one(y[lo:hi], x[lo + 1 : hi + 1], offsets[blk], scale, mean, tau0)
     return x
 
 
-def mean_free_phase(y, tau0):
-    """The mean-free phase of rate data y (see integrate_mean_free), in two parallel passes."""
-    mean = float(np.sum(_partial_sums(y, 0.0))) / y.size
-    return integrate_mean_free(y, tau0, mean, _partial_sums(y, mean))
+def mean_free_phase(y, tau0, scale=1.0, raw_sums=None):
+    """The mean-free phase of rate data y * scale (see integrate_mean_free), in parallel passes.
+
+    ``scale``: a power of two; ``raw_sums``: block_sums(y, 1.0, 0.0) if already at hand.
+    """
+    raw = block_sums(y, 1.0, 0.0) if raw_sums is None else raw_sums
+    mean = float(np.sum(raw * scale)) / y.size
+    return integrate_mean_free(y, scale, tau0, mean, block_sums(y, scale, mean))
 
 
 @njit(cache=True)

@@ -129,6 +129,31 @@ def rate_to_phase(y: np.ndarray, tau0: float) -> np.ndarray:
     return _kernels.mean_free_phase(y, float(tau0))
 
 
+# Below and above these magnitudes, scaling by a power of two could leave the normal range of float64
+# (in a block sum or in the scale itself); such records take the general path of rate_data.
+_FAST_PEAK_MIN, _FAST_PEAK_MAX = 2.0**-900, 2.0**900
+
+
+def unit_phase(y) -> tuple[np.ndarray, int]:
+    """The phase (tau0 = 1) of :func:`rate_data`'s scaled, mean-free y, and the exponent it was scaled by.
+
+    Float records are read in three streaming passes without a scaled copy: the first gives the block
+    sums (finite only if every value is) and the peak; the scaling by a power of two is exact, so the
+    phase equals ``rate_to_phase(rate_data(y)[0], 1.0)`` bit for bit. Anything else takes that path.
+    """
+    values = np.asarray(y)
+    if values.ndim == 1 and values.size and values.dtype.kind == "f" and values.dtype.itemsize <= 8:
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        raw_sums = _kernels.block_sums(values, 1.0, 0.0)
+        if np.all(np.isfinite(raw_sums)):
+            peak = _kernels.peak_magnitude(values)
+            if _FAST_PEAK_MIN <= peak <= _FAST_PEAK_MAX:
+                exponent = math.frexp(peak)[1]
+                return _kernels.mean_free_phase(values, 1.0, math.ldexp(1.0, -exponent), raw_sums), exponent
+    unit_y, exponent = rate_data(y)
+    return rate_to_phase(unit_y, 1.0), exponent
+
+
 def _reflect(x: np.ndarray) -> np.ndarray:
     """The total-deviation extension of x: reflected copies of the interior at both ends (3N-4 points)."""
     left = 2.0 * x[0] - x[1:-1][::-1]
@@ -193,10 +218,9 @@ def allan_deviation(
     if not (math.isfinite(rate_hz) and rate_hz > 0 and math.isfinite(1.0 / rate_hz)):
         raise ValueError(f"rate_hz must be a finite positive number, got {rate_hz}")
     tau0 = 1.0 / rate_hz
-    unit_y, exponent = rate_data(y)
     # The deviation of rate data does not depend on tau0 (it cancels between the phase and tau), so it
     # is computed with tau0 = 1 on data scaled to magnitude <= 1: no intermediate overflows.
-    x = rate_to_phase(unit_y, 1.0)
+    x, exponent = unit_phase(y)
     if isinstance(taus, (str, int, np.integer)) and not isinstance(taus, (bool, np.bool_)):
         ms = averaging_factors(taus, max_averaging_factor(kind, x.size))
     else:  # explicit averaging factors: every one the record can estimate
