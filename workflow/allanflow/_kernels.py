@@ -153,18 +153,27 @@ def quadratic_trend(z):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def lag1_of_differenced_residual(z, coef, d):  # pragma: no cover - compiled
-    """Lag-1 autocorrelation of the d-th difference w of the residual z - quadratic trend, in one pass.
+def quadratic_residual(z, coef):  # pragma: no cover - compiled
+    """z minus the quadratic trend ``coef`` (of :func:`quadratic_trend`) over t in [-1, 1]."""
+    n = z.size
+    step = 2.0 / (n - 1) if n > 1 else 0.0
+    r = np.empty(n)
+    for i in range(n):
+        t = -1.0 + i * step
+        r[i] = z[i] - (coef[0] + coef[1] * t + coef[2] * t * t)
+    return r
+
+
+@njit(cache=True)
+def lag1_of_difference(r, d):  # pragma: no cover - compiled
+    """Lag-1 autocorrelation of the d-th difference w of the residual r, in one pass.
 
     Sums of w, w^2 and w_i w_(i+1) give the centred sums algebraically; w is already near zero mean
-    (the trend is removed), so nothing cancels. The last d+1 residuals sit in a small ring buffer.
+    (the trend is removed), so nothing cancels.
     """
-    n_z = z.size
-    n = n_z - d
+    n = r.size - d
     if n < 2:
         return 0.0
-    step = 2.0 / (n_z - 1)
-    ring = np.zeros(d + 1)
     weights = np.zeros(d + 1)  # binomial weights of the d-th difference, newest residual first
     weights[0] = 1.0
     for k in range(1, d + 1):
@@ -174,15 +183,11 @@ def lag1_of_differenced_residual(z, coef, d):  # pragma: no cover - compiled
     lag = 0.0
     first = 0.0
     prev = 0.0
-    for i in range(n_z):
-        t = -1.0 + i * step
-        ring[i % (d + 1)] = z[i] - (coef[0] + coef[1] * t + coef[2] * t * t)
-        if i < d:
-            continue
+    for j in range(n):
         w = 0.0
         for k in range(d + 1):
-            w += weights[k] * ring[(i - k) % (d + 1)]
-        if i == d:
+            w += weights[k] * r[j + d - k]
+        if j == 0:
             first = w
         else:
             lag += prev * w
@@ -196,70 +201,91 @@ def lag1_of_differenced_residual(z, coef, d):  # pragma: no cover - compiled
     return num / den if den > 0 else 0.0
 
 
+@njit(cache=True)
+def acf_rho(x, m, d_max, max_points):  # pragma: no cover - compiled
+    """Riley's lag-1 ACF test on the phase x decimated by m (its first ``max_points`` points), detrended
+    by a quadratic and differenced until rho = r1/(1+r1) falls below 0.25 or d reaches d_max.
+
+    Returns rho and the number d of differences taken.
+    """
+    z = x[: max_points * m : m].copy()  # one strided gather; the passes then read it contiguously
+    r = quadratic_residual(z, quadratic_trend(z))
+    d = 0
+    while True:
+        r1 = lag1_of_difference(r, d)
+        rho = r1 / (1.0 + r1)
+        if rho < 0.25 or d >= d_max:
+            return rho, d
+        d += 1
+
+
+@njit(parallel=True, cache=True)
+def acf_rhos(x, ms, d_max, max_points):  # pragma: no cover - compiled
+    """acf_rho for each averaging factor of ms, in parallel."""
+    rhos = np.zeros(ms.size)
+    ds = np.zeros(ms.size, dtype=np.int64)
+    for k in prange(ms.size):
+        rhos[k], ds[k] = acf_rho(x, ms[k], d_max, max_points)
+    return rhos, ds
+
+
 # Four blocks are summed in lockstep, one running sum each: independent chains keep the adder busy
 # while each block is still summed in index order (so the sums, and the phase, do not change).
 LANES = 4
 
 
 @njit(cache=True)
-def _sum_one(y, scale, shift):  # pragma: no cover - compiled
+def _peak_and_sum(y, scale, shift):  # pragma: no cover - compiled
+    """max |y| and the sum of y * scale - shift in index order (a NaN is never the maximum, but makes
+    the sum NaN)."""
+    p = 0.0
     s = 0.0
     for i in range(y.size):
         s += y[i] * scale - shift
-    return s
+        p = max(p, abs(y[i]))
+    return p, s
 
 
 @njit(cache=True)
-def _sum_four(y0, y1, y2, y3, scale, shift):  # pragma: no cover - compiled
-    """_sum_one of four equally long blocks, in lockstep."""
+def _peak_and_sum_four(quad, scale, shift, sums):  # pragma: no cover - compiled
+    """_peak_and_sum of the four quarters of ``quad`` in lockstep: one peak, the four sums into ``sums``."""
+    b = quad.size // LANES
+    y0, y1, y2, y3 = quad[:b], quad[b : 2 * b], quad[2 * b : 3 * b], quad[3 * b :]
+    p0 = p1 = p2 = p3 = 0.0
     s0 = s1 = s2 = s3 = 0.0
-    for i in range(y0.size):
+    for i in range(b):
         s0 += y0[i] * scale - shift
         s1 += y1[i] * scale - shift
         s2 += y2[i] * scale - shift
         s3 += y3[i] * scale - shift
-    return s0, s1, s2, s3
+        p0 = max(p0, abs(y0[i]))
+        p1 = max(p1, abs(y1[i]))
+        p2 = max(p2, abs(y2[i]))
+        p3 = max(p3, abs(y3[i]))
+    sums[0], sums[1], sums[2], sums[3] = s0, s1, s2, s3
+    return max(p0, p1, p2, p3)
 
 
 @njit(parallel=True, cache=True)
-def block_sums(y, scale, shift):  # pragma: no cover - compiled
-    """Sum of y * scale - shift over each fixed block of BLOCK_POINTS samples, each in index order.
+def peak_and_block_sums(y, scale, shift):  # pragma: no cover - compiled
+    """max |y|, and the sum of y * scale - shift over each fixed block of BLOCK_POINTS samples (each in
+    index order, finite only if every value is), in one pass.
 
     ``scale`` is a power of two (exact), so the sums of scaled data are the scaled sums.
     """
     n = y.size
-    n_blocks = (n + BLOCK_POINTS - 1) // BLOCK_POINTS
-    n_quads = (n // BLOCK_POINTS) // LANES
-    out = np.zeros(n_blocks)
+    b = BLOCK_POINTS
+    n_blocks = (n + b - 1) // b
+    n_quads = (n // b) // LANES
+    sums = np.zeros(n_blocks)
+    peaks = np.zeros(n_quads + n_blocks - n_quads * LANES)
     for q in prange(n_quads):
-        lo = q * LANES * BLOCK_POINTS
-        b = BLOCK_POINTS
-        s0, s1, s2, s3 = _sum_four(y[lo : lo + b], y[lo + b : lo + 2 * b], y[lo + 2 * b : lo + 3 * b],
-                                   y[lo + 3 * b : lo + 4 * b], scale, shift)  # fmt: skip
-        out[q * LANES] = s0
-        out[q * LANES + 1] = s1
-        out[q * LANES + 2] = s2
-        out[q * LANES + 3] = s3
+        peaks[q] = _peak_and_sum_four(y[q * LANES * b : (q + 1) * LANES * b], scale, shift,
+                                      sums[q * LANES : (q + 1) * LANES])  # fmt: skip
     for k in prange(n_blocks - n_quads * LANES):
         blk = n_quads * LANES + k
-        out[blk] = _sum_one(y[blk * BLOCK_POINTS : min(n, (blk + 1) * BLOCK_POINTS)], scale, shift)
-    return out
-
-
-@njit(parallel=True, cache=True)
-def peak_magnitude(y):  # pragma: no cover - compiled
-    """max |y| (a NaN is never the maximum: finiteness is judged from the block sums)."""
-    n = y.size
-    n_blocks = (n + BLOCK_POINTS - 1) // BLOCK_POINTS
-    peaks = np.zeros(max(n_blocks, 1))
-    for blk in prange(n_blocks):
-        p = 0.0
-        for i in range(blk * BLOCK_POINTS, min(n, (blk + 1) * BLOCK_POINTS)):
-            a = abs(y[i])
-            if a > p:
-                p = a
-        peaks[blk] = p
-    return peaks.max()
+        peaks[n_quads + k], sums[blk] = _peak_and_sum(y[blk * b : min(n, (blk + 1) * b)], scale, shift)
+    return (peaks.max() if peaks.size else 0.0), sums
 
 
 @njit(cache=True)
@@ -289,7 +315,7 @@ def _integrate_four(y0, y1, y2, y3, x0, x1, x2, x3, starts, scale, mean, tau0): 
 @njit(parallel=True, cache=True)
 def integrate_mean_free(y, scale, tau0, mean, sums):  # pragma: no cover - compiled
     """x[0] = 0, x[k] = tau0 * sum(y[:k] * scale - mean), float64; blocks integrate in parallel from
-    offsets given by ``sums`` (sums of y * scale - mean over the same fixed blocks, so the offsets carry
+    offsets given by ``sums`` (peak_and_block_sums(y, scale, mean), over the same fixed blocks, so the offsets carry
     no gravity-sized cancellation and the result never depends on the thread count)."""
     n = y.size
     n_blocks = sums.size
@@ -318,11 +344,11 @@ def integrate_mean_free(y, scale, tau0, mean, sums):  # pragma: no cover - compi
 def mean_free_phase(y, tau0, scale=1.0, raw_sums=None):
     """The mean-free phase of rate data y * scale (see integrate_mean_free), in parallel passes.
 
-    ``scale``: a power of two; ``raw_sums``: block_sums(y, 1.0, 0.0) if already at hand.
+    ``scale``: a power of two; ``raw_sums``: peak_and_block_sums(y, 1.0, 0.0)[1] if already at hand.
     """
-    raw = block_sums(y, 1.0, 0.0) if raw_sums is None else raw_sums
+    raw = peak_and_block_sums(y, 1.0, 0.0)[1] if raw_sums is None else raw_sums
     mean = float(np.sum(raw * scale)) / y.size
-    return integrate_mean_free(y, scale, tau0, mean, block_sums(y, scale, mean))
+    return integrate_mean_free(y, scale, tau0, mean, peak_and_block_sums(y, scale, mean)[1])
 
 
 @njit(cache=True)

@@ -144,12 +144,10 @@ def unit_phase(y) -> tuple[np.ndarray, int]:
     values = np.asarray(y)
     if values.ndim == 1 and values.size and values.dtype.kind == "f" and values.dtype.itemsize <= 8:
         values = np.ascontiguousarray(values, dtype=np.float64)
-        raw_sums = _kernels.block_sums(values, 1.0, 0.0)
-        if np.all(np.isfinite(raw_sums)):
-            peak = _kernels.peak_magnitude(values)
-            if _FAST_PEAK_MIN <= peak <= _FAST_PEAK_MAX:
-                exponent = math.frexp(peak)[1]
-                return _kernels.mean_free_phase(values, 1.0, math.ldexp(1.0, -exponent), raw_sums), exponent
+        peak, raw_sums = _kernels.peak_and_block_sums(values, 1.0, 0.0)
+        if np.all(np.isfinite(raw_sums)) and _FAST_PEAK_MIN <= peak <= _FAST_PEAK_MAX:
+            exponent = math.frexp(peak)[1]
+            return _kernels.mean_free_phase(values, 1.0, math.ldexp(1.0, -exponent), raw_sums), exponent
     unit_y, exponent = rate_data(y)
     return rate_to_phase(unit_y, 1.0), exponent
 

@@ -10,6 +10,7 @@ deviation's from NIST SP 1065 Table 7, and the bounds from the chi-squared distr
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -38,22 +39,11 @@ class Estimator:
     total: bool = False
 
 
-def acf_noise_id(x: np.ndarray, m: int, d_max: int) -> int:
-    """alpha from the lag-1 autocorrelation of the phase x decimated by m (Riley's method).
-
-    The decimated phase (at most ACF_MAX_POINTS of it) is detrended by a quadratic and differenced
-    until rho = r1/(1+r1) falls below 0.25, in streaming passes over the strided view: no copy of x.
-    """
-    z = x[: ACF_MAX_POINTS * m : m]
-    coef = _kernels.quadratic_trend(z)
-    d = 0
-    while True:
-        r1 = _kernels.lag1_of_differenced_residual(z, coef, d)
-        rho = r1 / (1.0 + r1)
-        if rho < 0.25 or d >= d_max:
-            # quantized or over-filtered data can look bluer than white PM: clamp to the model's range
-            return min(ALPHA_MAX, max(ALPHA_MIN, int(-round(2 * rho) - 2 * d) + 2))
-        d += 1
+def _acf_alpha(rho: float, d: int) -> int:
+    """alpha from Riley's lag-1 ACF test (:func:`allanflow._kernels.acf_rho`): rho after d differences
+    of the decimated, detrended phase. Quantized or over-filtered data can look
+    bluer than white PM: clamped to the model's range."""
+    return min(ALPHA_MAX, max(ALPHA_MIN, int(-round(2 * rho) - 2 * d) + 2))
 
 
 def _b1_theory(n: int, mu: int) -> float:
@@ -121,12 +111,15 @@ def noise_ids(x: np.ndarray, ms: np.ndarray, tau0: float, d_max: int = 2) -> np.
     previous (shorter) averaging factor, as Stable32's tables show.
     """
     alphas = np.zeros(ms.size, dtype=np.int64)
+    acf = (x.size // ms) >= ACF_MIN_POINTS
+    rhos, ds = _kernels.acf_rhos(x, ms[acf], d_max, ACF_MAX_POINTS)  # the long ones together, in parallel
+    alphas[acf] = [_acf_alpha(float(rho), int(d)) for rho, d in zip(rhos, ds)]
     previous = None
     for k in np.argsort(ms, kind="stable"):
         m = int(ms[k])
         points = x.size // m
         if points >= ACF_MIN_POINTS:
-            alpha = acf_noise_id(x, m, d_max)
+            alpha = int(alphas[k])
         elif points - 1 < B1_MIN_POINTS and previous is not None:
             alpha = previous
         else:
@@ -152,8 +145,13 @@ def _sx(t: float, f: float, alpha: int) -> float:
     return f * f * (2 * _sw(t, alpha) - _sw(t - 1.0 / f, alpha) - _sw(t + 1.0 / f, alpha))
 
 
+@functools.cache
+def _sz_coefficients(d: int) -> tuple[float, ...]:
+    return tuple(special.comb(2 * d, d + k) * (-1) ** k for k in range(d + 1))
+
+
 def _sz(t: float, f: float, alpha: int, d: int) -> float:
-    coefs = [special.comb(2 * d, d + k) * (-1) ** k for k in range(d + 1)]
+    coefs = _sz_coefficients(d)
     total = coefs[0] * _sx(t, f, alpha)
     for k in range(1, d + 1):
         total += coefs[k] * (_sx(t - k, f, alpha) + _sx(t + k, f, alpha))
