@@ -1,67 +1,99 @@
-"""Overlapping ADEV of 10^7 samples at 10 points per decade: allanflow vs allantools, side by side.
+"""Overlapping ADEV at 10 points per decade: allanflow's whole ``allan_deviation`` (noise identification and
+EDF bounds included) against ``allantools.oadev`` on the same data and taus, and against the memory-bound
+floor, one plain streaming pass over the phase (numpy.sum) per tau, all measured in this run.
 
-Prints both times and their ratio, checks the results agree to 1e-9, and prints the memory-bound
-floor: one plain streaming pass over the data (numpy.sum) times the number of taus.
+For each size the contenders run interleaved, ``--repeat`` times each (a busy spell hits all alike); every
+figure is given as best and median, the ratios by median (the README quotes the median) and by best. The
+results are checked to agree with allantools to 1e-9.
 
-    python benchmarks/bench_allan.py [--n 10000000] [--repeat 3]
+    nice python benchmarks/bench_allan.py [--sizes 1e7 1e8] [--repeat 3]
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import platform
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import interleaved, machine_line, ratio_line  # noqa: E402
 
-def best_of(repeat: int, func) -> tuple[float, object]:
-    best, result = float("inf"), None
-    for _ in range(repeat):
+RATE_HZ = 100.0
+POINTS_PER_DECADE = 10
+TARGET_SPEEDUP = 10.0  # x allantools, by median
+TARGET_FLOOR_RATIO = 2.0  # x the floor, by median
+
+
+def timed(func, results: dict, name: str):
+    """A contender for interleaved(): runs func, keeps its result under name, returns its seconds."""
+
+    def run() -> float:
         start = time.perf_counter()
-        result = func()
-        best = min(best, time.perf_counter() - start)
-    return best, result
+        results[name] = func()
+        return time.perf_counter() - start
+
+    return run
+
+
+def bench_size(n: int, repeat: int) -> None:
+    """Time the contenders on n seeded white-noise samples (gravity offset included) and print them."""
+    import allantools
+    from allanflow import _kernels
+    from allanflow.allan import allan_deviation, averaging_factors, max_averaging_factor, rate_to_phase
+
+    y = np.random.default_rng(0).standard_normal(n) * 1e-3 + 9.80665
+    ms = averaging_factors(POINTS_PER_DECADE, max_averaging_factor("overlapping", n + 1))
+    taus = ms / RATE_HZ
+    x = rate_to_phase(y, 1.0 / RATE_HZ)
+    print(f"\ndata: {n:,} float64 samples ({y.nbytes / 1e6:,.0f} MB), {ms.size} taus ({POINTS_PER_DECADE} per decade)")
+    results: dict = {}
+    contenders = {
+        "allantools": lambda: allantools.oadev(y, rate=RATE_HZ, data_type="freq", taus=taus)[1],
+        "allanflow": lambda: allan_deviation(y, RATE_HZ, taus=POINTS_PER_DECADE)["dev"].to_numpy(),
+        "kernel": lambda: _kernels.overlapping_diff_sums(x, ms, 2),
+        "floor": lambda: [np.sum(x) for _ in ms],
+    }
+    timings = interleaved({name: timed(func, results, name) for name, func in contenders.items()}, repeat)
+    rel = float(np.max(np.abs(results["allanflow"] / results["allantools"] - 1)))
+    labels = {
+        "allantools": "allantools.oadev",
+        "allanflow": "allanflow allan_deviation (noise ID, EDF bounds)",
+        "kernel": "  of which the ADEV kernel",
+        "floor": f"floor: numpy.sum of the phase x {ms.size} taus",
+    }
+    for name, timing in timings.items():
+        print(f"{labels[name]:50} {timing.text()}")
+    at, af, kernel, floor = (timings[k] for k in ("allantools", "allanflow", "kernel", "floor"))
+    speedup = at.median / af.median
+    to_floor = af.median / floor.median
+    print(ratio_line("speed-up", af, at, "allantools"), f"(kernel alone {at.median / kernel.median:.2f}x by median)")
+    print(
+        f"to the floor: {to_floor:.2f}x the floor by median ({af.best / floor.best:.2f}x by best;"
+        f" kernel alone {kernel.median / floor.median:.2f}x)"
+    )
+    print(f"max relative difference to allantools {rel:.1e} ({'OK' if rel < 1e-9 else 'MISMATCH'} at 1e-9)")
+    met = speedup >= TARGET_SPEEDUP and to_floor <= TARGET_FLOOR_RATIO
+    print(
+        f"target >= {TARGET_SPEEDUP:g}x allantools and <= {TARGET_FLOOR_RATIO:g}x the floor, by median: {'met' if met else 'NOT met'}"
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=10_000_000)
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--sizes", type=float, nargs="+", default=[1e7, 1e8], help="record lengths in samples")
+    parser.add_argument("--repeat", type=int, default=3, help="runs of each contender per size (interleaved)")
     args = parser.parse_args()
 
-    import allantools
     import numba
-    from allanflow import _kernels
-    from allanflow.allan import allan_deviation, averaging_factors, max_averaging_factor, rate_to_phase
+    from allanflow.allan import allan_deviation
 
-    rng = np.random.default_rng(0)
-    y = rng.standard_normal(args.n) * 1e-3 + 9.80665
-    rate = 100.0
-    ms = averaging_factors(10, max_averaging_factor("overlapping", args.n + 1))
-    taus = ms / rate
-    print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, numba threads {numba.get_num_threads()}"
-    )
-    print(f"data: {args.n:,} float64 samples, {ms.size} averaging factors (10 per decade)")
-
-    allan_deviation(y[:10_000], rate, taus=list(ms[ms < 2000]))  # compile the kernels outside the timing
-    t_at, (_, at_dev, _, _) = best_of(args.repeat, lambda: allantools.oadev(y, rate=rate, data_type="freq", taus=taus))
-    t_af, ours = best_of(args.repeat, lambda: allan_deviation(y, rate, taus=10))
-    x = rate_to_phase(y, 1 / rate)
-    t_kernel, _ = best_of(args.repeat, lambda: _kernels.overlapping_diff_sums(x, ms, 2))
-    t_sum, _ = best_of(args.repeat, lambda: np.sum(x))
-
-    rel = np.max(np.abs(ours["dev"].to_numpy() / at_dev - 1))
-    floor = t_sum * ms.size
-    print(f"allantools.oadev          {t_at:8.3f} s")
-    print(f"allanflow allan_deviation {t_af:8.3f} s   (with noise identification and EDF bounds)")
-    print(f"  of which the ADEV kernel {t_kernel:7.3f} s")
-    print(f"speed-up vs allantools    {t_at / t_af:8.1f} x   (kernel alone {t_at / t_kernel:.1f} x)")
-    print(f"floor: numpy.sum x taus   {floor:8.3f} s   ({t_sum * 1e3:.1f} ms x {ms.size})")
-    print(f"ratio to the floor        {t_af / floor:8.2f}    (kernel alone {t_kernel / floor:.2f})")
-    print(f"max relative difference   {rel:.2e}  ({'OK' if rel < 1e-9 else 'MISMATCH'} at 1e-9)")
+    print(machine_line() + f"; numba {numba.get_num_threads()} threads, allantools single-threaded numpy")
+    allan_deviation(np.random.default_rng(1).standard_normal(10_000), RATE_HZ, taus=POINTS_PER_DECADE)  # load the cache
+    for n in args.sizes:
+        bench_size(int(n), args.repeat)
 
 
 if __name__ == "__main__":

@@ -9,9 +9,13 @@ message and keeps the stamp and six readings in preallocated numpy arrays (about
 for 8 h, so measure it on a shorter bag). Neither writes Parquet. The ingest is the whole stage,
 ``allanflow.ingest.run``: samples.parquet and rejects.csv out.
 
+The contenders run interleaved, ``--repeat`` times each, in this run; wall times are given as best and
+median, the ratios by median (the README quotes the median) and by best, peak RSS as the largest of the runs.
+
 The bag is written once by rosbags' MCAP writer (several minutes for 8 h) and kept under --dir.
 
-    nice python benchmarks/bench_rosbag.py [--hours 8] [--rate-hz 400] [--storage mcap] [--deserialize] [--dir DIR]
+    nice python benchmarks/bench_rosbag.py [--hours 8] [--rate-hz 400] [--storage mcap] [--deserialize]
+        [--repeat 3] [--dir DIR]
 """
 
 from __future__ import annotations
@@ -25,6 +29,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import interleaved, machine_line, ratio_line  # noqa: E402
 
 BLOCK = 1 << 16
 
@@ -120,6 +127,7 @@ def main() -> None:
     p.add_argument("--dir", type=Path, default=Path("/tmp/allanflow-bench-rosbag"))
     p.add_argument("--storage", choices=["mcap", "sqlite3", "ros1"], default="mcap")
     p.add_argument("--deserialize", action="store_true", help="also time the loop with reader.deserialize")
+    p.add_argument("--repeat", type=int, default=3, help="runs of each contender (interleaved)")
     p.add_argument("--child", choices=list(CHILDREN), help=argparse.SUPPRESS)
     p.add_argument("--bag", type=Path, help=argparse.SUPPRESS)
     a = p.parse_args()
@@ -127,17 +135,27 @@ def main() -> None:
         result = CHILDREN[a.child](a.bag, a.dir)
         print(json.dumps(result | {"peak_mb": peak_rss_mb()}))
         return
+    print(machine_line())
     bag, n = make_bag(a.dir, a.hours, a.rate_hz, a.storage)
     size_mb = sum(f.stat().st_size for f in ([bag] if bag.is_file() else bag.iterdir())) / 1e6
     print(f"{a.hours:g} h x {a.rate_hz:g} Hz {a.storage} bag: {n:,} messages, {size_mb:,.0f} MB")
     kinds = ["ingest", "loop"] + (["deserialize"] if a.deserialize else [])
-    results = {kind: measure(kind, bag, a.dir) for kind in kinds}
-    assert all(r["n"] == n for r in results.values()), (results, n)
-    print(f"{'':40} {'wall s':>9} {'peak RSS MB':>12} {'messages/s':>12} {'ingest / this':>14}")
-    ours = results["ingest"]
-    for kind, r in results.items():
-        ratio = f"{ours['wall_s'] / r['wall_s']:.3f}" if kind != "ingest" else ""
-        print(f"{LABELS[kind]:40} {r['wall_s']:9.1f} {r['peak_mb']:12.0f} {n / r['wall_s']:12,.0f} {ratio:>14}")
+    runs: dict[str, list[dict]] = {kind: [] for kind in kinds}
+
+    def run(kind: str) -> float:
+        result = measure(kind, bag, a.dir)
+        assert result["n"] == n, (kind, result, n)
+        runs[kind].append(result)
+        return result["wall_s"]
+
+    timings = interleaved({kind: (lambda kind=kind: run(kind)) for kind in kinds}, a.repeat)
+    ours = timings["ingest"]
+    for kind, timing in timings.items():
+        peak = max(r["peak_mb"] for r in runs[kind])
+        print(f"{LABELS[kind]:40} {timing.text()}, peak RSS {peak:,.0f} MB, {n / timing.median:,.0f} messages/s")
+    for kind in kinds[1:]:
+        print(ratio_line("ingest vs " + kind, ours, timings[kind], LABELS[kind]),
+              f"(ingest / this {ours.median / timings[kind].median:.3f} by median)")  # fmt: skip
 
 
 if __name__ == "__main__":

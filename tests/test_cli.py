@@ -67,15 +67,24 @@ def test_values_starting_with_a_dash_are_values(tmp_path):
 
 
 def test_every_argument_is_documented():
+    import argparse
+
     from allanflow.cli import parser
 
     top = parser()
     commands = top._subparsers._group_actions[0].choices  # noqa: SLF001 - argparse has no public accessor
     assert {"ingest", "checks", "trim", "allan", "fit", "report", "compare", "simulate", "validate"} <= set(commands)
+    listing = run("--help")
+    assert listing.returncode == 0 and all(name in listing.stdout for name in commands), listing.stdout
     for name, sub in commands.items():
+        shown = run(name, "--help")
+        assert shown.returncode == 0, shown.stderr
         for action in sub._actions:  # noqa: SLF001
-            assert action.help, (name, action.dest)
-        assert run(name, "--help").returncode == 0
+            assert action.help and action.help != argparse.SUPPRESS, (name, action.dest)
+            # what the user reads: every option (or positional) is listed, with the start of its help text
+            flags = action.option_strings or [action.metavar or action.dest]
+            assert any(f"{flag} " in shown.stdout or f"{flag}\n" in shown.stdout for flag in flags), (name, flags)
+            assert " ".join(action.help.split()[:3]) in " ".join(shown.stdout.split()), (name, flags, action.help)
     version = run("--version")
     assert version.returncode == 0 and version.stdout.startswith("allanflow ")
 

@@ -7,6 +7,8 @@ Scaling by ``tau`` and the term count is done by the caller, so each kernel does
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from numba import njit, prange
 
@@ -15,6 +17,12 @@ from allanflow.tables import FLAG_BACKWARDS, FLAG_REPEAT, FLAG_RESET, FLAG_WRAP,
 # Work is split in blocks of this many phase points: small enough that the block's leading stream stays
 # in the L2 cache while every averaging factor walks over it, large enough to amortise the loop set-up.
 BLOCK_POINTS = 1 << 15
+
+# The cores are shared (several Snakemake jobs, other users): OpenMP's default has a thread that finished
+# its share spin for the next parallel region, taking the cycles the other thread still needs, which made
+# the phase and the noise identification 2-3x slower on a loaded machine. Waiting threads sleep instead.
+# Read when numba first starts its OpenMP threads; a value set by the user is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 @njit(fastmath=True, cache=True)
@@ -48,7 +56,60 @@ def _third_difference_squares(x, lo, end, m):  # pragma: no cover - compiled
     return s
 
 
-@njit(parallel=True, fastmath=True, cache=True)
+@njit(fastmath=True, cache=True)
+def _four_second_difference_squares(x, lo, end, m0, m1, m2, m3, out):  # pragma: no cover - compiled
+    """out[k] += _second_difference_squares(x, lo, end, m_k) for the four m_k in one loop, which reads
+    x[i] once for the four (the loop is bound by its loads)."""
+    a = x[lo:end]
+    b0, c0 = x[lo + m0 : end + m0], x[lo + 2 * m0 : end + 2 * m0]
+    b1, c1 = x[lo + m1 : end + m1], x[lo + 2 * m1 : end + 2 * m1]
+    b2, c2 = x[lo + m2 : end + m2], x[lo + 2 * m2 : end + 2 * m2]
+    b3, c3 = x[lo + m3 : end + m3], x[lo + 2 * m3 : end + 2 * m3]
+    s0 = s1 = s2 = s3 = 0.0
+    for j in range(a.size):
+        aj = a[j]
+        d0 = c0[j] - 2.0 * b0[j] + aj
+        d1 = c1[j] - 2.0 * b1[j] + aj
+        d2 = c2[j] - 2.0 * b2[j] + aj
+        d3 = c3[j] - 2.0 * b3[j] + aj
+        s0 += d0 * d0
+        s1 += d1 * d1
+        s2 += d2 * d2
+        s3 += d3 * d3
+    out[0] += s0
+    out[1] += s1
+    out[2] += s2
+    out[3] += s3
+
+
+@njit(fastmath=True, cache=True)
+def _block_diff_sums(x, lo, hi, ms, order, out):  # pragma: no cover - compiled
+    """out[k] = the sum of squared ``order``-th differences at lag ms[k] over the starts i in [lo, hi)
+    (and i + order * m < x.size); second differences four averaging factors at a time."""
+    n = x.size
+    k = 0
+    if order == 2:
+        while k + 4 <= ms.size:
+            common = hi
+            for q in range(k, k + 4):
+                common = min(common, n - 2 * ms[q])
+            if common > lo:
+                _four_second_difference_squares(x, lo, common, ms[k], ms[k + 1], ms[k + 2], ms[k + 3], out[k : k + 4])
+            for q in range(k, k + 4):  # what is left of the block for the shorter lags
+                start, end = max(lo, common), min(hi, n - 2 * ms[q])
+                if end > start:
+                    out[q] += _second_difference_squares(x, start, end, ms[q])
+            k += 4
+    for q in range(k, ms.size):
+        end = min(hi, n - order * ms[q])
+        if end > lo:
+            if order == 2:
+                out[q] = _second_difference_squares(x, lo, end, ms[q])
+            else:
+                out[q] = _third_difference_squares(x, lo, end, ms[q])
+
+
+@njit(parallel=True, cache=True)
 def overlapping_diff_sums(x, ms, order):  # pragma: no cover - compiled
     """Sum over every start i of the squared ``order``-th difference of x at lag m (2: Allan, 3: Hadamard).
 
@@ -60,16 +121,7 @@ def overlapping_diff_sums(x, ms, order):  # pragma: no cover - compiled
     partial = np.zeros((n_blocks, ms.size))
     for b in prange(n_blocks):
         lo = b * BLOCK_POINTS
-        hi = min(n, lo + BLOCK_POINTS)
-        for k in range(ms.size):
-            m = ms[k]
-            end = min(hi, n - order * m)
-            if end <= lo:
-                continue
-            if order == 2:
-                partial[b, k] = _second_difference_squares(x, lo, end, m)
-            else:
-                partial[b, k] = _third_difference_squares(x, lo, end, m)
+        _block_diff_sums(x, lo, min(n, lo + BLOCK_POINTS), ms, order, partial[b])
     return partial.sum(axis=0)
 
 
