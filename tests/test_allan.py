@@ -269,3 +269,30 @@ def test_integers_keep_their_digits_and_large_values_do_not_overflow():
     y = rng.normal(size=4000)
     huge = allan_deviation(y * 1e200, 1.0)["dev"].to_numpy()
     assert np.all(np.isfinite(huge)) and np.allclose(huge / 1e200, allan_deviation(y, 1.0)["dev"].to_numpy())
+
+
+@pytest.mark.parametrize("n", [1, 7, 32_768, 4 * 32_768 + 5, 9 * 32_768 + 3])
+@pytest.mark.parametrize(
+    ("dtype", "scale"),
+    [(np.float64, 1e-300), (np.float64, 1e-5), (np.float64, 1.0), (np.float64, 1e250), (np.float32, 1e-3)],
+)
+def test_streamed_phase_equals_the_scaled_copy_bit_for_bit(n, scale, dtype):
+    """The fast path (no scaled copy, blocks summed in lockstep) is the general one, exactly."""
+    from allanflow.allan import rate_data, unit_phase
+
+    rng = np.random.default_rng(n)
+    y = ((rng.standard_normal(n) * 1e-3 + 9.80665) * scale).astype(dtype)
+    x, exponent = unit_phase(y)
+    unit_y, expected_exponent = rate_data(y)
+    assert exponent == expected_exponent
+    assert np.array_equal(x, rate_to_phase(unit_y, 1.0))
+
+
+@settings(max_examples=200, deadline=None)
+@given(y=hnp.arrays(np.float64, st.integers(1, 300), elements=st.floats(allow_nan=False, allow_infinity=False)))
+def test_streamed_phase_equals_the_scaled_copy_for_any_finite_values(y):
+    from allanflow.allan import rate_data, unit_phase
+
+    x, exponent = unit_phase(y)
+    unit_y, expected_exponent = rate_data(y)
+    assert exponent == expected_exponent and np.array_equal(x, rate_to_phase(unit_y, 1.0))
