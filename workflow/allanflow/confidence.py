@@ -41,8 +41,8 @@ class Estimator:
 
 def _acf_alpha(rho: float, d: int) -> int:
     """alpha from Riley's lag-1 ACF test (:func:`allanflow._kernels.acf_rho`): rho after d differences
-    of the decimated, detrended phase. Quantized or over-filtered data can look
-    bluer than white PM: clamped to the model's range."""
+    of the decimated, detrended phase. Quantized or over-filtered data can look bluer than white PM:
+    clamped to the model's range."""
     return min(ALPHA_MAX, max(ALPHA_MIN, int(-round(2 * rho) - 2 * d) + 2))
 
 
