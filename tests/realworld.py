@@ -45,7 +45,7 @@ def meta_for(samples: pl.DataFrame, clock: str = "log timestamps") -> dict:
 def pipeline(samples: pl.DataFrame, sensor: dict, qc: dict | None = None, warmup="auto", fit: bool = True) -> dict:
     """checks -> trim -> Allan (10 per decade) -> fit (when ``fit``), in memory; returns every stage's result."""
     qc = qc or {}
-    checks = run_checks(samples, meta_for(samples), sensor, Policy.from_config(qc))
+    checks = run_checks(samples, meta_for(samples), sensor, Policy.defaults(**(qc or {})))
     out = {"checks": checks, "by_name": {c["name"]: c for c in checks["checks"]}}
     if checks["status"] == "fail":
         return out

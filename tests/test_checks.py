@@ -40,7 +40,7 @@ def by_name(result: dict) -> dict:
 
 def test_clean_recording_passes_every_check():
     samples = clean()
-    result = run_checks(samples, meta_for(samples), SENSOR, Policy())
+    result = run_checks(samples, meta_for(samples), SENSOR, Policy.defaults())
     failing = [c for c in result["checks"] if c["status"] != "pass"]
     assert failing == []
     assert result["status"] == "pass" and len(result["segments"]) == 1
@@ -49,7 +49,7 @@ def test_clean_recording_passes_every_check():
 def test_gap_is_found_with_position_and_splits_record():
     samples = clean()
     samples = samples.filter((pl.col("t") < 200.0) | (pl.col("t") >= 210.0))
-    result = run_checks(samples, meta_for(samples), SENSOR, Policy())
+    result = run_checks(samples, meta_for(samples), SENSOR, Policy.defaults())
     gaps = by_name(result)["gaps"]
     assert gaps["status"] == "warn" and gaps["value"] == 1
     assert "500 missing samples" in gaps["detail"] and "199.980 s" in gaps["detail"]
@@ -58,7 +58,7 @@ def test_gap_is_found_with_position_and_splits_record():
 
 def test_short_gap_is_not_a_split():
     samples = clean().filter(~pl.col("line").is_in([101, 102]))
-    result = run_checks(samples, meta_for(samples), SENSOR, Policy())
+    result = run_checks(samples, meta_for(samples), SENSOR, Policy.defaults())
     assert by_name(result)["gaps"]["value"] == 1 and len(result["segments"]) == 1
 
 
@@ -66,7 +66,7 @@ def test_saturation_counts_samples_at_full_scale():
     samples = clean().with_columns(
         pl.when(pl.col("line").is_between(1000, 1009)).then(2 * STANDARD_GRAVITY).otherwise(pl.col("ax")).alias("ax")
     )
-    check = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy()))["saturation:ax"]
+    check = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["saturation:ax"]
     assert check["status"] == "warn" and check["value"] == 10
 
 
@@ -74,7 +74,7 @@ def test_stuck_output_is_found_with_its_start():
     samples = clean().with_columns(
         pl.when(pl.col("line").is_between(5001, 6000)).then(0.0).otherwise(pl.col("ay")).alias("ay")
     )
-    check = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy()))["stuck:ay"]
+    check = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["stuck:ay"]
     assert check["status"] == "warn" and check["value"] == 1000 and "t = 100.000 s" in check["detail"]
 
 
@@ -82,18 +82,18 @@ def test_spikes_found_by_robust_rule():
     y = clean()["az"].to_numpy().copy()
     y[[1234, 20000]] += 1.0
     samples = clean().with_columns(pl.Series("az", y))
-    check = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy()))["spikes:az"]
+    check = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["spikes:az"]
     assert check["value"] == 2 and "24.680 s" in check["detail"]
 
 
 def test_print_quantization_warns():
     samples = clean().with_columns(pl.col("ax").round(1))
-    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy()))["resolution:ax"]["status"] == "warn"
+    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["resolution:ax"]["status"] == "warn"
 
 
 def test_wrong_units_fail_the_gravity_check():
     samples = clean().with_columns([pl.col(a) / STANDARD_GRAVITY for a in ("ax", "ay", "az")])
-    result = run_checks(samples, meta_for(samples), SENSOR, Policy())
+    result = run_checks(samples, meta_for(samples), SENSOR, Policy.defaults())
     assert by_name(result)["gravity"]["status"] == "fail" and result["status"] == "fail"
 
 
@@ -102,20 +102,20 @@ def test_tilt_from_nearest_axis():
     samples = clean().with_columns(
         pl.lit(STANDARD_GRAVITY * np.sin(angle)).alias("ax"), pl.lit(STANDARD_GRAVITY * np.cos(angle)).alias("az")
     )
-    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy()))["tilt"]["value"] == pytest.approx(5.0)
+    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["tilt"]["value"] == pytest.approx(5.0)
 
 
 def test_motion_event_is_found():
     y = clean()["ax"].to_numpy().copy()
     y[9000:9500] += np.sin(np.arange(500)) * 0.5
     samples = clean().with_columns(pl.Series("ax", y))
-    check = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy()))["motion"]
+    check = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["motion"]
     assert check["status"] == "warn" and check["value"] >= 1 and "180 s" in check["detail"]
 
 
 def test_schema_violation_is_a_failed_session_not_a_traceback():
     samples = clean().with_columns(pl.when(pl.col("line") == 7).then(float("nan")).otherwise(pl.col("ax")).alias("ax"))
-    result = run_checks(samples, meta_for(samples), SENSOR, Policy())
+    result = run_checks(samples, meta_for(samples), SENSOR, Policy.defaults())
     assert result["status"] == "fail" and "row 6" in by_name(result)["schema"]["detail"]
 
 
@@ -124,12 +124,12 @@ def test_policy_overrides_triggered_checks():
         {"name": "gaps", "status": "warn", "value": 1, "detail": "x"},
         {"name": "spikes:ax", "status": "warn", "value": 2, "detail": "y"},
     ]
-    out = apply_policy(checks, Policy.from_config({"policy": {"gaps": "fail", "spikes": "pass"}}))
+    out = apply_policy(checks, Policy.defaults(policy={"gaps": "fail", "spikes": "pass"}))
     assert [c["status"] for c in out] == ["fail", "pass"]
 
 
 def test_failed_ingest_is_reported():
-    result = run_checks(pl.DataFrame(), {"status": "fail", "reason": "raw/x.log: file is empty"}, SENSOR, Policy())
+    result = run_checks(pl.DataFrame(), {"status": "fail", "reason": "raw/x.log: file is empty"}, SENSOR, Policy.defaults())
     assert result["status"] == "fail" and result["checks"][0]["detail"] == "raw/x.log: file is empty"
 
 

@@ -32,7 +32,7 @@ pytestmark = [
 def test_real_recording_passes_checks_without_false_fail(unit):
     result = ingest(REALDATA / f"adis16405_imu{unit}.csv.gz", SENSOR)
     assert result.samples.height == 1_000_000 and not result.rejects
-    checks = run_checks(result.samples, result.meta, SENSOR, Policy())
+    checks = run_checks(result.samples, result.meta, SENSOR, Policy.defaults())
     assert checks["status"] != "fail", [c for c in checks["checks"] if c["status"] == "fail"]
     by_name = {c["name"]: c for c in checks["checks"]}
     assert by_name["gravity"]["status"] == "pass"  # Z carries about -1.016 g: within 5 % of g

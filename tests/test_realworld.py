@@ -115,7 +115,7 @@ def test_turn_at_a_window_border_is_a_reorientation_without_motion():
     cols["ax"][half:] += STANDARD_GRAVITY
     cols["az"][half:] -= STANDARD_GRAVITY
     samples = frame(cols)
-    checks = run_checks(samples, meta_for(samples), SENSOR, Policy())
+    checks = run_checks(samples, meta_for(samples), SENSOR, Policy.defaults())
     from allanflow.trim import plan_trim
 
     _, info = plan_trim(samples, checks, 0)
@@ -182,19 +182,19 @@ def clock_record(dt: np.ndarray) -> pl.DataFrame:
 def test_ten_eleven_ms_clock_gives_97_56_hz_and_jitter_warns():
     dt = np.tile([0.010, 0.011, 0.010, 0.010], 20_000)  # delay(10) loop: mean 10.25 ms
     samples = clock_record(dt)
-    checks = run_checks(samples, meta_for(samples), SENSOR, Policy())
+    checks = run_checks(samples, meta_for(samples), SENSOR, Policy.defaults())
     named = by_name(checks)
     assert 1 / checks["nominal_dt_s"] == pytest.approx(97.56, rel=1e-3)
     assert named["sampling_rate"]["value"] == pytest.approx(97.56, rel=1e-3)
     assert named["jitter"]["status"] == "warn" and named["gaps"]["value"] == 0
-    declared = run_checks(samples, meta_for(samples), {**SENSOR, "rate_hz": 100}, Policy())
+    declared = run_checks(samples, meta_for(samples), {**SENSOR, "rate_hz": 100}, Policy.defaults())
     assert by_name(declared)["clock_error_ppm"]["status"] == "warn"
     assert by_name(declared)["clock_error_ppm"]["value"] == pytest.approx(-24_390, rel=0.01)
 
 
 def test_zig_zag_steps_warn_on_jitter_and_are_not_gaps():
     samples = clock_record(np.tile([0.19, 0.01], 20_000))
-    checks = run_checks(samples, meta_for(samples), SENSOR, Policy())
+    checks = run_checks(samples, meta_for(samples), SENSOR, Policy.defaults())
     assert by_name(checks)["jitter"]["status"] == "warn" and by_name(checks)["gaps"]["value"] == 0
     assert checks["nominal_dt_s"] == pytest.approx(0.1, rel=1e-6) and len(checks["segments"]) == 1
 
@@ -202,7 +202,7 @@ def test_zig_zag_steps_warn_on_jitter_and_are_not_gaps():
 @pytest.mark.parametrize("declared", [0.01, 1000.0])
 def test_declared_rate_the_timestamps_contradict_fails_with_both_figures(declared):
     samples = clock_record(np.full(40_000, 0.1))
-    checks = run_checks(samples, meta_for(samples), {**SENSOR, "rate_hz": declared}, Policy())
+    checks = run_checks(samples, meta_for(samples), {**SENSOR, "rate_hz": declared}, Policy.defaults())
     rate = by_name(checks)["sampling_rate"]
     assert checks["status"] == "fail" and rate["status"] == "fail"
     assert "10 Hz" in rate["detail"] and f"{declared:g} Hz" in rate["detail"]
@@ -211,7 +211,7 @@ def test_declared_rate_the_timestamps_contradict_fails_with_both_figures(declare
 def test_small_clock_error_warns_either_way():
     for factor in (1.01, 0.99):
         samples = clock_record(np.full(40_000, 0.01 * factor))
-        named = by_name(run_checks(samples, meta_for(samples), {**SENSOR, "rate_hz": 100}, Policy()))
+        named = by_name(run_checks(samples, meta_for(samples), {**SENSOR, "rate_hz": 100}, Policy.defaults()))
         assert named["clock_error_ppm"]["status"] == "warn" and named["sampling_rate"]["status"] == "pass"
 
 
@@ -221,9 +221,9 @@ def test_held_samples_are_counted_and_warn():
     held[np.random.default_rng(2).choice(np.arange(1, samples.height), 3900, replace=False)] = True
     index = np.maximum.accumulate(np.where(held, 0, np.arange(samples.height)))
     repeated = samples.with_columns(pl.col(a).gather(index) for a in ACCEL)
-    named = by_name(run_checks(repeated, meta_for(repeated), SENSOR, Policy()))
+    named = by_name(run_checks(repeated, meta_for(repeated), SENSOR, Policy.defaults()))
     assert named["held_samples"]["status"] == "warn" and named["held_samples"]["value"] == 3900
-    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy()))["held_samples"]["status"] == "pass"
+    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["held_samples"]["status"] == "pass"
 
 
 def test_dead_sensor_fails_and_is_never_fitted():
@@ -248,18 +248,21 @@ def test_usb_bursts_keep_every_line_timed_from_the_mean_rate(tmp_path):
     assert "USB bursts" in result.meta["clock"]
 
 
-def test_schema_defaults_are_the_code_defaults():
+def test_the_policy_takes_every_threshold_from_the_schema():
+    """The checks hold no defaults of their own: a config without qc: gets the schema's, and a policy
+    built from a section missing a threshold is refused rather than filled in by code."""
+    import dataclasses
+
     from allanflow.config import schema
-    from allanflow.temperature import DEFAULTS
 
     qc = schema()["properties"]["qc"]["properties"]
-    policy = Policy()
-    for key in ("jitter_off_warn_share", "rate_fail_factor", "held_warn_share", "lowpass_r1_tolerance", "reorient_deg"):
-        assert qc[key]["default"] == getattr(policy, key), key
-    for key, value in DEFAULTS.items():
-        assert qc[key]["default"] == value, key
-    assert qc["temp_span_warn_c"]["default"] == policy.temp_span_warn_c
-    assert qc["remove_temperature"]["default"] is False
+    policy = Policy.defaults()
+    for f in dataclasses.fields(Policy):
+        if f.name != "overrides":
+            assert f.default is dataclasses.MISSING, f.name
+            assert getattr(policy, f.name) == qc[f.name]["default"], f.name
+    with pytest.raises(TypeError):
+        Policy.from_config({"spike_mads": 8.0})
 
 
 def test_burst_grid_keeps_a_real_gap():
@@ -277,6 +280,6 @@ def test_a_reorientation_step_is_not_read_as_a_low_pass_filter():
     cols = static_record(60_000, 1.0, TERMS, seed=13)
     cols["ax"][30_000:] += STANDARD_GRAVITY
     samples = frame(cols)
-    named = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy()))
+    named = by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))
     assert named["bandwidth:ax"]["status"] == "pass"
     assert named["bandwidth:ax"]["value"] == pytest.approx(-0.5, abs=0.05)

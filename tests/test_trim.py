@@ -7,6 +7,7 @@ import math
 import numpy as np
 import polars as pl
 import pytest
+from allanflow.config import section_defaults
 from allanflow.simulate import PROFILES, NoiseTerms, noise_series
 from allanflow.trim import auto_warmup, fill_short_gaps, trim
 
@@ -56,7 +57,7 @@ def test_random_walk_wander_is_not_read_as_a_warm_up_and_a_real_one_still_is():
 
 def checks_for(table: pl.DataFrame) -> dict:
     return {"segments": [{"start": 0, "stop": table.height, "n": table.height, "t_start_s": 0.0, "t_stop_s": float(table["t"][-1])}],
-            "nominal_dt_s": 1 / RATE}  # fmt: skip
+            "nominal_dt_s": 1 / RATE, "reorient_deg": 2.0}  # fmt: skip
 
 
 def test_fixed_warmup_and_cap():
@@ -83,7 +84,7 @@ def test_fixed_cut_shorter_than_the_settling_is_flagged():
 
     table, truth = recording(900.0, 0.05, seed=4, duration_s=6 * 3600)
     kept, info = trim(table, checks_for(table), 600)
-    warmup = next(c for c in _trim_checks(info, {}, {}, check) if c["name"] == "warmup")
+    warmup = next(c for c in _trim_checks(info, {}, section_defaults("qc"), check) if c["name"] == "warmup")
     assert warmup["status"] == "warn" and "settle only after" in warmup["detail"]
     assert info["warmup_evidence"]["settle_s"] > 600
 
@@ -101,7 +102,7 @@ def test_kept_table_is_the_same_read_in_pieces_and_from_parquet(tmp_path, rows):
     assert whole["t"][0] == 0.0 and whole.height == table.height - math.ceil(100 * RATE)
     write_table(tmp_path / "s.parquet", gappy, {})
     source = ColumnTable(tmp_path / "s.parquet")
-    kept, _ = plan_trim(source, checks, 100)
+    kept, _ = plan_trim(source, checks, 100, 0.5)
     assert pl.concat(list(kept_chunks(source, kept, rows=rows))).equals(whole)
 
 
@@ -113,12 +114,12 @@ def test_short_record_fails_on_min_kept_s_and_the_reason_says_how_to_change_it(t
 
     raw = write_mpu6050_log(tmp_path / "short.log", simulate_session(PROFILES["mpu6050"], 300, 5.0, seed=4), seed=4)
     settings = {"session": "short", "sensor_id": "mpu", "warmup": 30, "sensor": {"format": "mpu6050-serial"},
-                "qc": {} if min_kept_s is None else {"min_kept_s": min_kept_s}}  # fmt: skip
+                "qc": section_defaults("qc") | ({} if min_kept_s is None else {"min_kept_s": min_kept_s})}  # fmt: skip
     paths = {name: str(tmp_path / name) for name in ("s.parquet", "r.csv", "c.json", "t.parquet", "qc.json")}
     ingest.run(str(raw), settings, paths["s.parquet"], paths["r.csv"])
     checks.run(paths["s.parquet"], settings, paths["c.json"])
     qc = trim_stage.run(paths["s.parquet"], paths["c.json"], settings, paths["t.parquet"], paths["qc.json"])
-    kept = next(c for c in qc["checks"] if c["name"] == "kept_duration")
-    assert (kept["status"] == "fail") == failed
+    kept = qc.check("kept_duration")
+    assert (kept.status == "fail") == failed
     if failed:
-        assert "set sessions.<id>.min_kept_s or qc.min_kept_s" in kept["detail"] and "600 s needed" in kept["detail"]
+        assert "set sessions.<id>.min_kept_s or qc.min_kept_s" in kept.detail and "600 s needed" in kept.detail

@@ -302,9 +302,12 @@ def run(trimmed_path: str, qc_path: str, settings: dict, out: str, threads: int 
     A failed session (or a table that breaks its schema) writes every table empty, with the reason in
     its metadata; the fit stage carries that status on.
     """
+    from dataclasses import replace
+
     import numba
 
-    from allanflow.io import ColumnTable, read_json, write_table
+    from allanflow.contracts import QC, AllanMeta
+    from allanflow.io import ColumnTable, write_table
     from allanflow.schemas import AllanTable, Trimmed, violations
 
     kinds = list(settings.get("kinds", []))
@@ -312,30 +315,32 @@ def run(trimmed_path: str, qc_path: str, settings: dict, out: str, threads: int 
         raise ValueError(f"allan: {len(kinds)} extra kinds in the settings but {len(kinds_out)} output paths")
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     trimmed = ColumnTable(trimmed_path)  # one axis in memory at a time
-    qc = read_json(qc_path)
-    meta = {"session": settings["session"], "kind": "overlapping", "taus": settings["taus"], "confidence": 0.683}
-    if qc["status"] == "fail":  # failed upstream: said where by qc.json
-        return _write_failed(meta, "; ".join(qc["reasons"]), qc.get("stage", "qc"), out, kinds_out)
+    qc = QC.read(qc_path)
+    known = {"taus": settings["taus"], "confidence": 0.683}
+    session = settings["session"]
+    if qc.status == "fail":  # failed upstream: said where by qc.json
+        return write_failed(AllanMeta.failed(session, "; ".join(qc.reasons), qc.stage or "qc", **known), out, kinds_out)
     if problems := violations(Trimmed, trimmed):
         reason = "trimmed table violates its schema: " + "; ".join(problems)
-        return _write_failed(meta, reason, "allan", out, kinds_out)
-    table = axis_table(trimmed, qc["rate_hz"], settings["taus"])
+        return write_failed(AllanMeta.failed(session, reason, **known), out, kinds_out)
+    table = axis_table(trimmed, qc.rate_hz, settings["taus"])
     if problems := violations(AllanTable, table):
         reason = "allan table violates its schema: " + "; ".join(problems)
-        return _write_failed(meta, reason, "allan", out, kinds_out)
-    meta |= {"status": "ok", "rate_hz": qc["rate_hz"], "m_grid": sorted(set(table["m"].to_list()))}
-    write_table(out, table, meta)
+        return write_failed(AllanMeta.failed(session, reason, **known), out, kinds_out)
+    meta = AllanMeta(session, "overlapping", "pass", rate_hz=qc.rate_hz, m_grid=tuple(sorted(set(table["m"].to_list()))),
+                     **known)  # fmt: skip
+    write_table(out, table, meta.validated_json())
     for kind, path in zip(kinds, kinds_out):
-        extra = axis_table(trimmed, qc["rate_hz"], settings["taus"], kind)
-        write_table(path, extra, {**meta, "kind": kind})
+        extra = axis_table(trimmed, qc.rate_hz, settings["taus"], kind)
+        write_table(path, extra, replace(meta, kind=kind).validated_json())
     return meta
 
 
-def _write_failed(meta: dict, reason: str, stage: str, out: str, kinds_out) -> dict:
-    """Every table of the stage empty, with the reason and the stage it arose in."""
+def write_failed(meta, out: str, kinds_out) -> object:
+    """Every table of the stage empty, with the failed :class:`allanflow.contracts.AllanMeta` (its reason
+    and the stage it arose in)."""
     from allanflow.io import write_table
 
-    meta = {**meta, "status": "fail", "reason": reason, "stage": stage}
     for path in [out, *kinds_out]:
-        write_table(path, empty_axis_table(), meta)
+        write_table(path, empty_axis_table(), meta.validated_json())
     return meta

@@ -1,7 +1,8 @@
 """Checks: sampling and signal quality of an ingested recording, with a verdict per check.
 
-Each check is a dict ``{name, status, value, detail}`` (status pass | warn | fail). The thresholds are
-built in; ``qc.policy`` in the config can override what a triggered (non-pass) check becomes. The
+Each check is a dict ``{name, status, value, detail}`` (status pass | warn | fail; written as
+:class:`allanflow.contracts.Check`). The thresholds are the config's ``qc:`` section (the schema's
+defaults where it says nothing); ``qc.policy`` can override what a triggered (non-pass) check becomes. The
 record is also cut into segments at gaps longer than ``gap_fill_max_samples`` and at device resets;
 the trim stage keeps the longest segment.
 """
@@ -13,51 +14,55 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from allanflow import ACCEL_AXES, AXES
+from allanflow.domain import ACCEL_AXES, AXES, worst  # noqa: F401 - worst: the trim's verdict too
 from allanflow.errors import InputError
 from allanflow.units import STANDARD_GRAVITY
 
 MIN_MOTION_WINDOWS = 5  # fewer one-minute windows than this: no motion check
-STATUS_ORDER = {"pass": 0, "warn": 1, "fail": 2}
 
 
 @dataclass(frozen=True)
 class Policy:
-    """Data-handling settings of the checks (config key ``qc``)."""
+    """Data-handling settings of the checks (config key ``qc``; the defaults are the config schema's,
+    applied when the config is resolved: :meth:`from_config` takes a resolved ``qc`` section)."""
 
-    gap_factor: float = 1.5  # an interval longer than this many nominal intervals is a gap
-    gap_fill_max_samples: int = 3  # gaps of up to this many missing samples are filled, longer ones split
-    reject_warn_share: float = 0.01
-    reject_fail_share: float = 0.5
-    jitter_warn_share: float = 0.05  # standard deviation of the intervals over the nominal interval
-    jitter_off_warn_share: float = 0.25  # share of the intervals more than 1 % off the nominal
-    clock_warn_ppm: float = 2000.0
-    rate_fail_factor: float = 1.5  # timestamps contradicting the declared rate by more than this: fail
-    held_warn_share: float = 0.01  # samples repeating the previous one on every axis
-    lowpass_r1_tolerance: float = 0.2  # lag-1 autocorrelation of first differences this far above -0.5
-    gravity_warn_share: float = 0.05
-    gravity_fail_share: float = 0.5
-    spike_mads: float = 8.0
-    stuck_min_s: float = 10.0
-    motion_factor: float = 10.0
-    temp_span_warn_c: float = 2.0  # as allanflow.temperature.DEFAULTS
-    reorient_deg: float = 2.0  # still windows whose gravity points further apart than this: a reorientation
+    gap_factor: float  # an interval longer than this many nominal intervals is a gap
+    gap_fill_max_samples: int  # gaps of up to this many missing samples are filled, longer ones split
+    reject_warn_share: float
+    reject_fail_share: float
+    jitter_warn_share: float  # standard deviation of the intervals over the nominal interval
+    jitter_off_warn_share: float  # share of the intervals more than 1 % off the nominal
+    clock_warn_ppm: float
+    rate_fail_factor: float  # timestamps contradicting the declared rate by more than this: fail
+    held_warn_share: float  # samples repeating the previous one on every axis
+    lowpass_r1_tolerance: float  # lag-1 autocorrelation of first differences this far above -0.5
+    gravity_warn_share: float
+    gravity_fail_share: float
+    spike_mads: float
+    stuck_min_s: float
+    motion_factor: float
+    temp_span_warn_c: float
+    reorient_deg: float  # still windows whose gravity points further apart than this: a reorientation
     overrides: tuple[tuple[str, str], ...] = ()
 
     @classmethod
-    def from_config(cls, qc: dict | None) -> Policy:
-        qc = dict(qc or {})
+    def from_config(cls, qc: dict) -> Policy:
+        """The policy of a resolved ``qc`` section (every threshold present)."""
+        qc = dict(qc)
         overrides = tuple(sorted((qc.pop("policy", None) or {}).items()))
         fields = {k: v for k, v in qc.items() if k in cls.__dataclass_fields__}
         return cls(**fields, overrides=overrides)
 
+    @classmethod
+    def defaults(cls, **changes) -> Policy:
+        """The policy of a config without a ``qc:`` section (the schema's defaults), with ``changes``."""
+        from allanflow.config import section_defaults
+
+        return cls.from_config(section_defaults("qc") | changes)
+
 
 def check(name: str, status: str, value, detail: str) -> dict:
     return {"name": name, "status": status, "value": value, "detail": detail}
-
-
-def worst(statuses) -> str:
-    return max(statuses, key=STATUS_ORDER.__getitem__, default="pass")
 
 
 def apply_policy(checks: list[dict], policy: Policy) -> list[dict]:
@@ -503,13 +508,14 @@ def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
 
 
 def run(samples_path: str, settings: dict, out: str) -> dict:
-    """The checks stage: samples.parquet -> checks.json."""
-    from allanflow.io import ColumnTable, write_json
+    """The checks stage: samples.parquet -> checks.json (:class:`allanflow.contracts.Checks`)."""
+    from allanflow.contracts import Checks
+    from allanflow.io import ColumnTable
 
     samples = ColumnTable(samples_path)  # one column at a time: a long record does not fit whole
     meta = samples.meta
-    result = run_checks(samples, meta, settings["sensor"], Policy.from_config(settings.get("qc")))
-    result["ingest"] = {k: v for k, v in meta.items() if k not in ("header",)}
-    result["ingest_header"] = meta.get("header", {})
-    write_json(out, result)
-    return result
+    result = run_checks(samples, meta, settings["sensor"], Policy.from_config(settings["qc"]))
+    ingest = {k: v for k, v in meta.items() if k not in ("header",)}
+    checks = Checks.from_json(result | {"ingest": ingest, "ingest_header": meta.get("header", {})})
+    checks.write(out)
+    return checks

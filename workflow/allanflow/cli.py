@@ -32,28 +32,28 @@ def cmd_checks(a) -> None:
     from allanflow import checks
 
     result = checks.run(a.samples, a.settings, a.out)
-    log.info("checks: %s", result["status"])
+    log.info("checks: %s", result.status)
 
 
 def cmd_trim(a) -> None:
     from allanflow import trim
 
     qc = trim.run(a.samples, a.checks, a.settings, a.trimmed, a.qc)
-    log.info("trim: %s, warm-up %s s, %s samples kept", qc["status"], qc["warmup_s"], qc["n_samples"])
+    log.info("trim: %s, warm-up %s s, %s samples kept", qc.status, qc.warmup_s, qc.n_samples)
 
 
 def cmd_allan(a) -> None:
     from allanflow import allan
 
     meta = allan.run(a.trimmed, a.qc, a.settings, a.out, threads=a.threads, kinds_out=a.kinds_out)
-    log.info("allan: %s", meta.get("status"))
+    log.info("allan: %s", meta.status)
 
 
 def cmd_fit(a) -> None:
     from allanflow import fit
 
     noise = fit.run(a.allan, a.qc, a.settings, a.noise)
-    log.info("fit: %s", noise["status"])
+    log.info("fit: %s", noise.status)
 
 
 def cmd_export(a) -> None:
@@ -149,31 +149,29 @@ def session_arguments(s: argparse.ArgumentParser, required: bool) -> None:
 
 def write_failed_outputs(args, reason: str) -> bool:
     """After an :class:`InputError` in a per-session stage, write that stage's outputs as a failed
-    session saying why, so the other sessions and the comparison still complete. Returns False for the
-    commands that have no such outputs (report, compare, simulate, validate)."""
-    from allanflow.allan import empty_axis_table
-    from allanflow.checks import check
+    session saying why, so the other sessions and the comparison still complete: each through its
+    contract's failed form (:mod:`allanflow.contracts`). Returns False for the commands that have no
+    such outputs (report, compare, simulate, validate)."""
+    from allanflow import contracts
     from allanflow.ingest import empty_samples, rejects_frame
-    from allanflow.io import write_json, write_table
+    from allanflow.io import write_table
 
     stage = args.command
-    failed = {"status": "fail", "reason": reason, "stage": stage}
-    entry = check(f"{stage}_input", "fail", None, reason)
+    if stage in ("ingest", "checks", "trim", "allan", "fit"):
+        session, sensor = args.settings["session"], args.settings["sensor_id"]
     if stage == "ingest":
-        write_table(args.samples, empty_samples(), failed | {"session": args.settings["session"], "file": args.raw})
+        write_table(args.samples, empty_samples(), contracts.IngestFailure.failed(session, args.raw, reason).validated_json())
         rejects_frame([]).write_csv(args.rejects)
     elif stage == "checks":
-        write_json(args.out, {**failed, "checks": [entry], "segments": [], "nominal_dt_s": None, "ingest": {}})
+        contracts.Checks.failed(reason).write(args.out)
     elif stage == "trim":
-        write_table(args.trimmed, empty_samples().with_columns(filled=False), failed)
-        settings = args.settings
-        write_json(args.qc, {"session": settings["session"], "sensor": settings["sensor_id"], "status": "fail",
-                             "stage": stage, "reasons": [reason], "rate_hz": None, "n_samples": 0, "warmup_s": None,
-                             "checks": [entry], "trim": {}, "ingest": {}})  # fmt: skip
+        meta = contracts.TrimmedMeta.failed(reason).validated_json()
+        write_table(args.trimmed, empty_samples().with_columns(filled=False), meta)
+        contracts.QC.failed(session, sensor, reason, stage).write(args.qc)
     elif stage == "allan":
-        meta = failed | {"session": args.settings["session"], "kind": "overlapping"}
-        for path in [args.out, *args.kinds_out]:
-            write_table(path, empty_axis_table(), meta)
+        from allanflow.allan import write_failed
+
+        write_failed(contracts.AllanMeta.failed(session, reason), args.out, args.kinds_out)
     elif stage == "fit":
         from allanflow.fit import write_failed
 

@@ -268,6 +268,13 @@ def resolved(config: dict) -> dict:
     return _with_defaults(config, schema())
 
 
+def section_defaults(section: str) -> dict:
+    """A top-level section (``qc``, ``allan``, ...) as the schema's defaults make it when the config has
+    none (for code run outside the workflow: tests, notebooks)."""
+    node = schema()["properties"][section]
+    return _with_defaults(_copy(node.get("default", {})), node)
+
+
 def stage_settings(config: dict, session_id: str, stage: str) -> dict:
     """The slice of a resolved config that ``stage`` reads for one session (JSON-serialisable).
 

@@ -462,31 +462,35 @@ def run(allan_path: str, qc_path: str, settings: dict, noise_out: str) -> dict:
     files come from it, see exports.py)."""
     import numba
 
-    from allanflow.io import read_json, read_table, write_json
+    from allanflow.contracts import QC, AllanMeta, Noise
+    from allanflow.io import read_table
 
     numba.set_num_threads(1)  # the bootstrap's records are short: threads would only contend with other jobs
-    table, meta = read_table(allan_path)
-    qc = read_json(qc_path)
-    if meta.get("status") != "ok" or table.height == 0:
-        reason = meta.get("reason") or "no Allan deviation to fit"
-        return write_failed(settings, reason, noise_out, stage=meta.get("stage", "allan"))
+    table, raw_meta = read_table(allan_path)
+    meta = AllanMeta.from_json(raw_meta)
+    qc = QC.read(qc_path)
+    if meta.status != "pass" or table.height == 0:
+        reason = meta.reason or "no Allan deviation to fit"
+        return write_failed(settings, reason, noise_out, stage=meta.stage or "allan")
     flat = constant_axes(table)
     if len(flat) == table["axis"].n_unique():
         reason = "the Allan deviation is zero on every axis (constant output: a stuck or disconnected sensor?)"
         return write_failed(settings, reason, noise_out, stage="fit")
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
-             "method": "ieee", "status": "ok", "axes": {}}  # fmt: skip
+             "method": "ieee", "status": "pass", "axes": {}}  # fmt: skip
     noise |= fit_session(table.filter(~pl.col("axis").is_in(flat)), seed=int(settings["fit"]["seed"]),
-                         filter_tau_s=qc.get("filter_time_constant_s") or {})  # fmt: skip
+                         filter_tau_s=qc.filter_time_constant_s)  # fmt: skip
     if flat:
         noise["excluded_axes"] = {axis: "zero Allan deviation at some tau (constant output)" for axis in flat}
     wanted = settings["fit"]["methods"]
     noise["methods"] = {name: values for name, values in noise["methods"].items() if name in wanted}
     noise["warnings"] = fit_warnings(noise["fit_quality"])
+    temperature = (qc.trim.temperature if qc.trim else None) or {}
     noise["temperature"] = {axis: {k: c[k] for k in ("value", "lo", "hi", "unit")}
-                            for axis, c in ((qc.get("trim") or {}).get("temperature") or {}).get("coefficients", {}).items()}  # fmt: skip
-    write_json(noise_out, noise)
-    return noise
+                            for axis, c in temperature.get("coefficients", {}).items()}  # fmt: skip
+    written = Noise.from_json(noise)
+    written.write(noise_out)
+    return written
 
 
 def fit_warnings(quality: dict) -> list[str]:
@@ -506,14 +510,12 @@ def constant_axes(table: pl.DataFrame) -> list[str]:
     return sorted(table.filter(pl.col("adev") <= 0)["axis"].unique().to_list())
 
 
-def write_failed(settings: dict, reason: str, noise_out: str, stage: str = "fit") -> dict:
+def write_failed(settings: dict, reason: str, noise_out: str, stage: str = "fit"):
     """noise.json of a failed session, saying why and in which stage it failed."""
-    from allanflow.io import write_json
+    from allanflow.contracts import Noise
 
-    reason = " ".join(reason.split())  # one line: the export files carry it in a comment
-    noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
-             "method": "ieee", "status": "fail", "stage": stage, "reason": reason, "axes": {}}  # fmt: skip
-    write_json(noise_out, noise)
+    noise = Noise.failed(settings["session"], settings["sensor_id"], reason, stage, CONFIDENCE)
+    noise.write(noise_out)
     return noise
 
 

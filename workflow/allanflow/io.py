@@ -8,44 +8,20 @@ byte-identical outputs.
 from __future__ import annotations
 
 import json
-import math
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
-
 import numpy as np
 import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from allanflow.contracts import clean as _clean
+from allanflow.contracts import read_json, write_json  # noqa: F401 - the stages' JSON files
+
 META_KEY = b"allanflow"
 ROW_GROUP_ROWS = 1_000_000
 GROUPS_PER_READ = 8  # row groups decoded together when a column is read into one array
 PARQUET_OPTIONS = {"compression": "zstd", "compression_level": 1}  # as small as level 3 here, faster
-
-
-def _clean(value: Any) -> Any:
-    """JSON-safe copy: NaN/inf become None, numpy scalars become Python numbers."""
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if hasattr(value, "item") and not isinstance(value, (str, bytes)):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def write_json(path: str | Path, data: dict) -> None:
-    """Write ``data`` as indented, key-sorted JSON (deterministic)."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(_clean(data), indent=2, sort_keys=True, ensure_ascii=False)
-    Path(path).write_text(text + "\n", encoding="utf-8")
-
-
-def read_json(path: str | Path) -> dict:
-    return json.loads(Path(path).read_text(encoding="utf-8"))
 
 
 def write_table(path: str | Path, table: pl.DataFrame, meta: dict) -> None:

@@ -14,7 +14,6 @@ import math
 import numpy as np
 
 MARGIN_WINDOWS = 1
-DEFAULT_REORIENT_DEG = 2.0
 
 
 def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:

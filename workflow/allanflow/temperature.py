@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy import special
 
-DEFAULTS = {"temp_span_warn_c": 2.0, "temp_span_fail_c": 40.0, "temp_ramp_warn_c_per_h": 1.0}
+LIMITS = ("temp_span_warn_c", "temp_span_fail_c", "temp_ramp_warn_c_per_h")  # qc keys (defaults: the schema)
 MIN_BLOCKS = 10
 TARGET_BLOCKS = 200
 MIN_BLOCK_S = 10.0
@@ -61,8 +61,9 @@ def summary(t: np.ndarray, temp: np.ndarray) -> dict:
 
 
 def temperature_check(info: dict, qc: dict, check) -> dict:
-    """Warn or fail by the span and the steepest ramp inside the analysed stretch (thresholds in ``qc``)."""
-    limits = {k: float(qc.get(k, v)) for k, v in DEFAULTS.items()}
+    """Warn or fail by the span and the steepest ramp inside the analysed stretch (thresholds in the
+    resolved ``qc`` section)."""
+    limits = {k: float(qc[k]) for k in LIMITS}
     span, ramp = info["span_c"], info["ramp_c_per_h"]
     status = "pass"
     if span > limits["temp_span_warn_c"] or ramp > limits["temp_ramp_warn_c_per_h"]:

@@ -204,17 +204,17 @@ class Kept:
         return self.n_out - self.first
 
 
-def plan_trim(samples, checks: dict, warmup, max_warmup_share: float = 0.5) -> tuple[Kept, dict]:
+def plan_trim(samples, checks: dict, warmup, max_warmup_share: float) -> tuple[Kept, dict]:
     """Longest segment, short gaps filled, warm-up cut: what to keep, and what was done.
 
     ``samples``: a DataFrame or an :class:`allanflow.io.ColumnTable` (read one column at a time);
     ``warmup``: seconds (number) or ``"auto"``. Kept times start at 0 again.
     """
-    from allanflow.static import DEFAULT_REORIENT_DEG, stretches
+    from allanflow.static import stretches
 
     segs = checks["segments"]
     t_all = samples["t"].to_numpy()
-    reorient = float(checks.get("reorient_deg", DEFAULT_REORIENT_DEG))
+    reorient = float(checks["reorient_deg"])
     pieces, cuts = stretches(segs, checks.get("windows"), t_all, reorient)
     longest = max(pieces or segs, key=lambda s: s["n"])
     start, n = longest["start"], longest["n"]
@@ -279,8 +279,13 @@ def _rows(samples, offset: int, length: int) -> pl.DataFrame:
     return samples.slice(offset, length) if isinstance(samples, pl.DataFrame) else samples.rows(offset, length)
 
 
-def trim(samples, checks: dict, warmup, max_warmup_share: float = 0.5) -> tuple[pl.DataFrame, dict]:
-    """:func:`plan_trim` and the kept table itself, in memory."""
+def trim(samples, checks: dict, warmup, max_warmup_share: float | None = None) -> tuple[pl.DataFrame, dict]:
+    """:func:`plan_trim` and the kept table itself, in memory (``max_warmup_share`` None: the schema's
+    default, as for a config that does not set it)."""
+    if max_warmup_share is None:
+        from allanflow.config import section_defaults
+
+        max_warmup_share = section_defaults("qc")["max_warmup_share"]
     kept, info = plan_trim(samples, checks, warmup, max_warmup_share)
     return pl.concat([empty_kept(samples), *kept_chunks(samples, kept)]), info
 
@@ -289,48 +294,48 @@ def empty_kept(samples) -> pl.DataFrame:
     return _rows(samples, 0, 0).with_columns(pl.lit(False).alias("filled"))
 
 
-DEFAULT_MIN_KEPT_S = 600.0
-
-
 def run(samples_path: str, checks_path: str, settings: dict, trimmed_out: str, qc_out: str) -> dict:
-    """The trim stage: samples.parquet + checks.json -> trimmed.parquet + qc.json (the session's verdict).
+    """The trim stage: samples.parquet + checks.json -> trimmed.parquet + qc.json (the session's verdict,
+    :class:`allanflow.contracts.QC`).
 
     The kept table is written row group by row group, so a long record never sits in memory whole.
     """
     from allanflow.checks import check, worst
-    from allanflow.io import ColumnTable, TableWriter, read_json, write_json
+    from allanflow.contracts import QC, Check, Checks, TrimInfo, TrimmedMeta, read_json
+    from allanflow.io import ColumnTable, TableWriter
 
     samples = ColumnTable(samples_path)
-    checks = read_json(checks_path)
-    qc_settings = settings.get("qc", {})
-    entries = list(checks["checks"])
+    raw_checks = read_json(checks_path)  # the plan reads segments and windows as plain data
+    checks = Checks.from_json(raw_checks)
+    qc_settings = settings["qc"]
+    entries = [c.to_json() for c in checks.checks]
     info: dict = {}
     kept, removal = None, None
-    if checks["status"] != "fail" and checks["segments"]:
-        kept, info = plan_trim(samples, checks, settings["warmup"], qc_settings.get("max_warmup_share", 0.5))
+    if checks.status != "fail" and checks.segments:
+        kept, info = plan_trim(samples, raw_checks, settings["warmup"], qc_settings["max_warmup_share"])
         removal = _removal(info, qc_settings)
-        entries += _trim_checks(info, checks, qc_settings, check)
+        entries += _trim_checks(info, raw_checks, qc_settings, check)
     status = worst(c["status"] for c in entries)
-    rate_hz = 1.0 / checks["nominal_dt_s"] if checks.get("nominal_dt_s") else None
+    rate_hz = 1.0 / checks.nominal_dt_s if checks.nominal_dt_s else None
     writer = TableWriter(trimmed_out)
     writer.write(empty_kept(samples))
     for chunk in kept_chunks(samples, kept) if kept is not None else ():
         writer.write(removal(chunk) if removal else chunk)
-    writer.close({"status": status, "rate_hz": rate_hz, "warmup_s": info.get("warmup_s")})
-    qc = {
-        "session": settings["session"],
-        "sensor": settings["sensor_id"],
-        "status": status,
-        "reasons": [f"{c['name']}: {c['detail']}" for c in entries if c["status"] == "fail"],
-        "rate_hz": rate_hz,
-        "n_samples": kept.height if kept is not None else 0,
-        "warmup_s": info.get("warmup_s"),
-        "checks": entries,
-        "trim": info,
-        "ingest": checks.get("ingest", {}),
-        "filter_time_constant_s": {a: v for a, v in (checks.get("filter_time_constant_s") or {}).items() if v},
-    }
-    write_json(qc_out, qc)
+    writer.close(TrimmedMeta(status, rate_hz, info.get("warmup_s")).validated_json())
+    qc = QC(
+        session=settings["session"],
+        sensor=settings["sensor_id"],
+        status=status,
+        reasons=tuple(f"{c['name']}: {c['detail']}" for c in entries if c["status"] == "fail"),
+        rate_hz=rate_hz,
+        n_samples=kept.height if kept is not None else 0,
+        warmup_s=info.get("warmup_s"),
+        checks=tuple(Check.from_json(c) for c in entries),
+        trim=TrimInfo.from_json(info) if info else None,
+        ingest=checks.ingest,
+        filter_time_constant_s={a: v for a, v in (checks.filter_time_constant_s or {}).items() if v},
+    )
+    qc.write(qc_out)
     return qc
 
 
@@ -340,7 +345,7 @@ def _removal(info: dict, qc_settings: dict):
     from allanflow.temperature import remove_term
 
     temp = info.get("temperature") or {}
-    if not qc_settings.get("remove_temperature", False) or not temp.get("coefficients"):
+    if not qc_settings["remove_temperature"] or not temp.get("coefficients"):
         return None
     info["temperature"]["removed"] = True
     return lambda chunk: remove_term(chunk, temp["coefficients"], temp["reference_c"])
@@ -355,7 +360,7 @@ def _static_checks(info: dict, checks: dict, qc_settings: dict, check) -> list[d
 
     out = []
     pieces, cuts, seg = info["stretches"], info["cuts"], info["segment"]
-    min_kept = float(qc_settings.get("min_kept_s", DEFAULT_MIN_KEPT_S))
+    min_kept = float(qc_settings["min_kept_s"])
     gravity = float(checks.get("gravity", STANDARD_GRAVITY))
     if pieces:
         longest_s = seg["t_stop_s"] - seg["t_start_s"]
@@ -397,7 +402,7 @@ def _trim_checks(info: dict, checks: dict, qc_settings: dict, check) -> list[dic
         detail += f"; the block means settle only after {settled:.0f} s: the fixed cut leaves drift in the data"
     out.append(check("warmup", "warn" if info["warmup_capped"] or short else "pass", info["warmup_s"], detail))
     kept_s = info["kept_s"]
-    min_kept = float(qc_settings.get("min_kept_s", DEFAULT_MIN_KEPT_S))
+    min_kept = float(qc_settings["min_kept_s"])
     out.append(check("kept_duration", "fail" if kept_s < min_kept else "pass", kept_s,
                      f"{kept_s:.0f} s kept after the warm-up (at least {min_kept:.0f} s needed"
                      + ("" if kept_s >= min_kept else "; set sessions.<id>.min_kept_s or qc.min_kept_s to change it")
