@@ -88,7 +88,9 @@ def test_spikes_found_by_robust_rule():
 
 def test_print_quantization_warns():
     samples = clean().with_columns(pl.col("ax").round(1))
-    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["resolution:ax"]["status"] == "warn"
+    assert (
+        by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["resolution:ax"]["status"] == "warn"
+    )
 
 
 def test_wrong_units_fail_the_gravity_check():
@@ -102,7 +104,9 @@ def test_tilt_from_nearest_axis():
     samples = clean().with_columns(
         pl.lit(STANDARD_GRAVITY * np.sin(angle)).alias("ax"), pl.lit(STANDARD_GRAVITY * np.cos(angle)).alias("az")
     )
-    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["tilt"]["value"] == pytest.approx(5.0)
+    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["tilt"]["value"] == pytest.approx(
+        5.0
+    )
 
 
 def test_motion_event_is_found():
@@ -129,7 +133,9 @@ def test_policy_overrides_triggered_checks():
 
 
 def test_failed_ingest_is_reported():
-    result = run_checks(pl.DataFrame(), {"status": "fail", "reason": "raw/x.log: file is empty"}, SENSOR, Policy.defaults())
+    result = run_checks(
+        pl.DataFrame(), {"status": "fail", "reason": "raw/x.log: file is empty"}, SENSOR, Policy.defaults()
+    )
     assert result["status"] == "fail" and result["checks"][0]["detail"] == "raw/x.log: file is empty"
 
 

@@ -223,7 +223,9 @@ def test_held_samples_are_counted_and_warn():
     repeated = samples.with_columns(pl.col(a).gather(index) for a in ACCEL)
     named = by_name(run_checks(repeated, meta_for(repeated), SENSOR, Policy.defaults()))
     assert named["held_samples"]["status"] == "warn" and named["held_samples"]["value"] == 3900
-    assert by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["held_samples"]["status"] == "pass"
+    assert (
+        by_name(run_checks(samples, meta_for(samples), SENSOR, Policy.defaults()))["held_samples"]["status"] == "pass"
+    )
 
 
 def test_dead_sensor_fails_and_is_never_fitted():

@@ -6,6 +6,4 @@ sessions. Inside the package everything is SI: m/s^2, rad/s, s, degC.
 
 __version__ = "0.1.0"
 
-ACCEL_AXES = ("ax", "ay", "az")
-GYRO_AXES = ("gx", "gy", "gz")
-AXES = ACCEL_AXES + GYRO_AXES
+from allanflow.domain import ACCEL_AXES, AXES, GYRO_AXES  # noqa: F401 - as the ingest modules import them

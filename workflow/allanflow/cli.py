@@ -160,7 +160,9 @@ def write_failed_outputs(args, reason: str) -> bool:
     if stage in ("ingest", "checks", "trim", "allan", "fit"):
         session, sensor = args.settings["session"], args.settings["sensor_id"]
     if stage == "ingest":
-        write_table(args.samples, empty_samples(), contracts.IngestFailure.failed(session, args.raw, reason).validated_json())
+        write_table(
+            args.samples, empty_samples(), contracts.IngestFailure.failed(session, args.raw, reason).validated_json()
+        )
         rejects_frame([]).write_csv(args.rejects)
     elif stage == "checks":
         contracts.Checks.failed(reason).write(args.out)

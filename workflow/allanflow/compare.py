@@ -13,9 +13,10 @@ from pathlib import Path
 
 import polars as pl
 
-from allanflow import AXES, plots, replay
+from allanflow import plots, replay
+from allanflow.contracts import QC, Noise
+from allanflow.domain import AXES, KINDS, TERMS, kind_of
 from allanflow.report import data_uri, environment
-from allanflow.simulate import TERMS
 from allanflow.status import session_status
 
 NOISE_TABLE_SCHEMA = {
@@ -24,19 +25,16 @@ NOISE_TABLE_SCHEMA = {
 }  # fmt: skip
 
 
-def noise_table(noises: list[dict]) -> pl.DataFrame:
+def noise_table(noises: list[Noise], sensors: list[str] | None = None) -> pl.DataFrame:
+    """One row per session, axis and term; ``sensors``: the sensor name to file each session under
+    (default: its own)."""
     rows = [
-        {
-            "session": n["session"],
-            "sensor": n["sensor"],
-            "axis": axis,
-            "term": term,
-            **{k: c[k] for k in ("value", "lo", "hi", "unit", "identifiable")},
-        }
-        for n in noises
-        for axis, terms in n.get("axes", {}).items()
+        {"session": n.session, "sensor": sensor, "axis": axis, "term": term, "value": c.value, "lo": c.lo,
+         "hi": c.hi, "unit": c.unit, "identifiable": c.identifiable}
+        for n, sensor in zip(noises, sensors or [n.sensor for n in noises])
+        for axis, terms in n.axes.items()
         for term, c in terms.items()
-    ]
+    ]  # fmt: skip
     return pl.DataFrame(rows, schema=NOISE_TABLE_SCHEMA)
 
 
@@ -77,10 +75,8 @@ def ranking(table: pl.DataFrame, sensors_config: dict[str, dict] | None = None) 
 
     sensors_config = sensors_config or {}
     out = []
-    kinds = table.with_columns(
-        kind=pl.when(pl.col("axis").str.starts_with("a")).then(pl.lit("accel")).otherwise(pl.lit("gyro"))
-    )
-    for kind in ("accel", "gyro"):
+    kinds = table.with_columns(kind=pl.col("axis").replace_strict({a: kind_of(a) for a in AXES}, return_dtype=pl.Utf8))
+    for kind in KINDS:
         for term in TERMS:
             part = kinds.filter((pl.col("kind") == kind) & (pl.col("term") == term))
             if part.height == 0:
@@ -181,27 +177,27 @@ def run(entries: list[dict], html_out: str, csv_out: str) -> None:
     Each session's status is its final one (:func:`allanflow.status.session_status`): a failure in allan
     or fit shows with its stage and reason. Reads exactly the files ``entries`` name.
     """
-    from allanflow.io import read_json, read_table
+    from allanflow.io import read_table
+    from allanflow.status import status_reasons
 
     sessions, noises = [], []
     curves: dict[str, list] = {}
     for entry in entries:
         sid = entry["session"]
-        qc = read_json(entry["qc"])
-        noise = read_json(entry["noise"])
+        qc = QC.read(entry["qc"])
+        noise = Noise.read(entry["noise"])
         allan, _ = read_table(entry["allan"])
         noises.append(noise)
         final = session_status(qc, noise)
-        reasons = final["reasons"] or [f"{c['name']}: {c['detail']}" for c in qc["checks"] if c["status"] == "warn"]
         sensor = entry.get("sensor", {})
-        sessions.append({"session": sid, "sensor": qc["sensor"], "status": final["status"], "stage": final["stage"],
-                         "reasons": reasons, "label": entry.get("label", ""), "link": f"../{sid}/report.html",
-                         "warmup_s": qc.get("warmup_s"), "n_samples": qc.get("n_samples"),
+        sessions.append({"session": sid, "sensor": qc.sensor, "status": final.status, "stage": final.stage,
+                         "reasons": status_reasons(final, qc), "label": entry.get("label", ""),
+                         "link": f"../{sid}/report.html", "warmup_s": qc.warmup_s, "n_samples": qc.n_samples,
                          "study": replay.study_sensor({"sensor": sensor}), "sensor_config": sensor,
                          "gravity_error": gravity_error(qc, sensor)})  # fmt: skip
         for axis in allan["axis"].unique(maintain_order=True).to_list():
             part = allan.filter(pl.col("axis") == axis).sort("tau_s")
-            curves.setdefault(axis, []).append((qc["sensor"], sid, part["tau_s"].to_numpy(), part["adev"].to_numpy()))
+            curves.setdefault(axis, []).append((qc.sensor, sid, part["tau_s"].to_numpy(), part["adev"].to_numpy()))
     table = noise_table(noises)
     Path(csv_out).parent.mkdir(parents=True, exist_ok=True)
     table.write_csv(csv_out, float_precision=6, float_scientific=True)
@@ -211,12 +207,10 @@ def run(entries: list[dict], html_out: str, csv_out: str) -> None:
     Path(html_out).write_text(render(sessions, table, ordered, sensors_config, study), encoding="utf-8")
 
 
-def gravity_error(qc: dict, sensor: dict) -> float | None:
+def gravity_error(qc: QC, sensor: dict) -> float | None:
     """| |mean acceleration| - g | (m/s^2) from the session's gravity check, None without one."""
     from allanflow.units import STANDARD_GRAVITY
 
     g = float(sensor.get("gravity", STANDARD_GRAVITY))
-    for c in qc.get("checks", []):
-        if c["name"] == "gravity" and c.get("value") is not None:
-            return abs(float(c["value"]) - g)
-    return None
+    gravity = qc.check("gravity")
+    return abs(float(gravity.value) - g) if gravity and gravity.value is not None else None

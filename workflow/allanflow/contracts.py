@@ -23,8 +23,10 @@ Cheap to import (standard library only): every stage and report imports it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
+import operator
 import types
 import typing
 from dataclasses import dataclass, field
@@ -310,7 +312,7 @@ def _without_none(hint):
     origin, args = _parts(hint)
     if origin is typing.Union and type(None) in args:
         rest = tuple(a for a in args if a is not type(None))
-        return rest[0] if len(rest) == 1 else typing.Union[rest]
+        return rest[0] if len(rest) == 1 else functools.reduce(operator.or_, rest)
     return hint
 
 

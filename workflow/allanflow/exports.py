@@ -28,27 +28,28 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from allanflow.contracts import Noise
+from allanflow.domain import kind_of
+
 DEFAULT_ROSTOPIC = "/imu0"
 GYRO_PLACEHOLDER = {"N": 0.1, "K": 0.01}  # rad/s/sqrt(Hz), rad/s^2/sqrt(Hz): far above any MEMS gyro
 FILES = ("kalibr_imu.yaml", "openvins_imu.yaml", "vins_imu.yaml", "orbslam3_imu.yaml", "discrete_noise.json")
 
-KALIBR_PARAMETERS = (  # key, axis prefix, term, unit
-    ("accelerometer_noise_density", "a", "N", "m/s²/√Hz"),
-    ("accelerometer_random_walk", "a", "K", "m/s³/√Hz"),
-    ("gyroscope_noise_density", "g", "N", "rad/s/√Hz"),
-    ("gyroscope_random_walk", "g", "K", "rad/s²/√Hz"),
+KALIBR_PARAMETERS = (  # key, sensor kind, term, unit
+    ("accelerometer_noise_density", "accel", "N", "m/s²/√Hz"),
+    ("accelerometer_random_walk", "accel", "K", "m/s³/√Hz"),
+    ("gyroscope_noise_density", "gyro", "N", "rad/s/√Hz"),
+    ("gyroscope_random_walk", "gyro", "K", "rad/s²/√Hz"),
 )
 
 
-def kalibr_parameters(noise: dict) -> list[dict]:
+def kalibr_parameters(noise: Noise) -> list[dict]:
     """Kalibr's four parameters before inflation: per axis ``(value, is_bound)``, and the conservative
     (largest) value with its axis; ``value`` is None when the log has no axis of that kind."""
     out = []
-    for key, prefix, term, unit in KALIBR_PARAMETERS:
-        terms = {a: t[term] for a, t in noise.get("axes", {}).items() if a.startswith(prefix)}
-        per_axis = {
-            a: (c["value"], False) if c.get("identifiable", True) else (c["hi"], True) for a, c in terms.items()
-        }
+    for key, kind, term, unit in KALIBR_PARAMETERS:
+        terms = {a: t[term] for a, t in noise.axes.items() if kind_of(a) == kind}
+        per_axis = {a: (c.value, False) if c.identifiable else (c.hi, True) for a, c in terms.items()}
         worst = max(per_axis, key=lambda a: per_axis[a][0]) if per_axis else None
         out.append({"key": key, "unit": unit, "term": term, "per_axis": per_axis, "axis": worst,
                     "value": per_axis[worst][0] if worst else None, "bound": per_axis[worst][1] if worst else False})  # fmt: skip
@@ -87,7 +88,7 @@ class EstimatorTerms:
 
 
 def estimator_terms(
-    noise: dict, rate_hz: float, export: dict | None = None, rostopic: str | None = None
+    noise: Noise, rate_hz: float, export: dict | None = None, rostopic: str | None = None
 ) -> EstimatorTerms:
     """The conservative densities of a fitted session, inflated by ``export`` (inflate_noise, inflate_walk)."""
     export = export or {}
@@ -115,9 +116,9 @@ def _real(value: float) -> str:
     return f"{value:.6e}"
 
 
-def _header(tool: str, noise: dict, terms: EstimatorTerms) -> list[str]:
+def _header(tool: str, noise: Noise, terms: EstimatorTerms) -> list[str]:
     return [
-        f"# {tool} IMU noise of session {noise['session']} (allanflow, IEEE fit of the Allan deviation)",
+        f"# {tool} IMU noise of session {noise.session} (allanflow, IEEE fit of the Allan deviation)",
         "# continuous-time densities: white noise = N, bias random walk = K; largest over the axes",
         f"# inflation applied: noise x{terms.inflate_noise:g}, random walk x{terms.inflate_walk:g}",
     ]
@@ -128,7 +129,7 @@ def _pairs(terms: EstimatorTerms) -> list[tuple[str, float]]:
             ("gyroscope_noise_density", terms.gyro_noise), ("gyroscope_random_walk", terms.gyro_walk)]  # fmt: skip
 
 
-def kalibr_yaml(noise: dict, terms: EstimatorTerms) -> str:
+def kalibr_yaml(noise: Noise, terms: EstimatorTerms) -> str:
     """Kalibr ``imu.yaml`` (read by ``kalibr_common.ImuParameters``: rostopic, update_rate, four densities)."""
     lines = _header("Kalibr", noise, terms) + [
         f"rostopic: {json.dumps(terms.rostopic)}",
@@ -143,7 +144,7 @@ IDENTITY4 = ["[1.0, 0.0, 0.0, 0.0]", "[0.0, 1.0, 0.0, 0.0]", "[0.0, 0.0, 1.0, 0.
 IDENTITY3 = ["[1.0, 0.0, 0.0]", "[0.0, 1.0, 0.0]", "[0.0, 0.0, 1.0]"]
 
 
-def openvins_yaml(noise: dict, terms: EstimatorTerms) -> str:
+def openvins_yaml(noise: Noise, terms: EstimatorTerms) -> str:
     """OpenVINS ``kalibr_imu_chain.yaml`` (``imu0`` node, read with OpenCV's FileStorage, hence the
     ``%YAML:1.0`` line); intrinsics identity and ``model: kalibr``, which OpenVINS calibrates online."""
     lines = ["%YAML:1.0", *_header("OpenVINS", noise, terms), "imu0:", "  T_i_b:", *(f"    - {r}" for r in IDENTITY4)]
@@ -161,7 +162,7 @@ def _noted(terms: EstimatorTerms, keys: dict[str, str]) -> list[str]:
     return [f"{key}: {_real(terms.value(kalibr_key))}  # {terms.notes[kalibr_key]}" for key, kalibr_key in keys.items()]
 
 
-def vins_yaml(noise: dict, terms: EstimatorTerms, gravity: float) -> str:
+def vins_yaml(noise: Noise, terms: EstimatorTerms, gravity: float) -> str:
     """The IMU block of a VINS-Mono/VINS-Fusion config (read with OpenCV's FileStorage)."""
     lines = [
         "%YAML:1.0",
@@ -175,7 +176,7 @@ def vins_yaml(noise: dict, terms: EstimatorTerms, gravity: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-def orbslam3_yaml(noise: dict, terms: EstimatorTerms) -> str:
+def orbslam3_yaml(noise: Noise, terms: EstimatorTerms) -> str:
     """ORB-SLAM3's ``IMU.*`` settings (OpenCV FileStorage YAML; every value a real, as its reader demands)."""
     lines = ["%YAML:1.0", *_header("ORB-SLAM3", noise, terms), FRAGMENT + " (IMU.T_b_c1 comes from your calibration)"]
     lines += _noted(terms, {"IMU.NoiseGyro": "gyroscope_noise_density", "IMU.NoiseAcc": "accelerometer_noise_density",
@@ -184,11 +185,11 @@ def orbslam3_yaml(noise: dict, terms: EstimatorTerms) -> str:
     return "\n".join(lines) + "\n"
 
 
-def discrete_noise(noise: dict, terms: EstimatorTerms) -> dict:
+def discrete_noise(noise: Noise, terms: EstimatorTerms) -> dict:
     """discrete_noise.json: the four discrete-time standard deviations at the sample rate, with the
     continuous densities they come from and the formulas."""
     return {
-        "session": noise["session"],
+        "session": noise.session,
         "rate_hz": terms.rate_hz,
         "dt_s": 1.0 / terms.rate_hz,
         "discrete": terms.discrete(),
@@ -207,25 +208,25 @@ def discrete_noise(noise: dict, terms: EstimatorTerms) -> dict:
 
 def run(noise_path: str, qc_path: str, settings: dict, out_dir: str) -> list[Path]:
     """The export stage: noise.json + qc.json -> the five files of FILES in ``out_dir``."""
-    from allanflow.io import read_json, write_json
+    from allanflow.contracts import QC, write_json
     from allanflow.units import STANDARD_GRAVITY
 
-    noise, qc = read_json(noise_path), read_json(qc_path)
+    noise, qc = Noise.read(noise_path), QC.read(qc_path)
     out = Path(out_dir)
     paths = [out / name for name in FILES]
-    if noise.get("status") != "ok" or not noise.get("axes") or not qc.get("rate_hz"):
-        reason = " ".join((noise.get("reason") or "no noise terms were fitted").split())
-        where = f" in {noise['stage']}" if noise.get("stage") else ""
+    if noise.status == "fail" or not noise.axes or not qc.rate_hz:
+        reason = " ".join((noise.reason or "no noise terms were fitted").split())
+        where = f" in {noise.stage}" if noise.stage else ""
         comment = "".join(ch if ch.isprintable() else "?" for ch in reason)  # one line: it cannot leave the comment
         for path in paths[:-1]:
             path.write_text(f"# no IMU noise parameters: session {settings['session']} failed{where}: {comment}\n")
         write_json(paths[-1], {"session": settings["session"], "status": "fail", "reason": reason})
         return paths
-    terms = estimator_terms(noise, qc["rate_hz"], settings.get("export"), settings.get("rostopic"))
+    terms = estimator_terms(noise, qc.rate_hz, settings.get("export"), settings.get("rostopic"))
     gravity = float(settings["sensor"].get("gravity", STANDARD_GRAVITY))
     texts = (kalibr_yaml(noise, terms), openvins_yaml(noise, terms), vins_yaml(noise, terms, gravity),
              orbslam3_yaml(noise, terms))  # fmt: skip
     for path, text in zip(paths, texts):
         path.write_text(text, encoding="utf-8")
-    write_json(paths[-1], {"status": "ok", **discrete_noise(noise, terms)})
+    write_json(paths[-1], {"status": "pass", **discrete_noise(noise, terms)})
     return paths

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
-from allanflow.simulate import TERMS
+from allanflow.domain import TERMS, is_accel
 
 BIAS_FACTOR = 2 * math.log(2) / math.pi  # plateau of flicker noise in the Allan variance
 CONFIDENCE = 0.95
@@ -425,7 +425,7 @@ def term_adev(tau: np.ndarray, term: str, value: float) -> np.ndarray:
 
 
 def term_units(axis: str) -> dict[str, str]:
-    return ACCEL_UNITS if axis.startswith("a") else GYRO_UNITS
+    return ACCEL_UNITS if is_accel(axis) else GYRO_UNITS
 
 
 def fit_session(table: pl.DataFrame, seed: int = 0, filter_tau_s: dict[str, float] | None = None) -> dict:

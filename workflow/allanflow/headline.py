@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+from allanflow.contracts import Noise, Term
+from allanflow.domain import kind_of
 from allanflow.units import RAD_TO_DEG, STANDARD_GRAVITY
 
 TERM_NAMES = {
@@ -19,10 +21,6 @@ TERM_NAMES = {
              "K": "rate random walk", "R": "rate ramp"},
 }  # fmt: skip
 HEADLINE_TERMS = ("N", "B", "K")
-
-
-def kind_of(axis: str) -> str:
-    return "accel" if axis.startswith("a") else "gyro"
 
 
 def engineer_unit(term: str, kind: str, gravity: float = STANDARD_GRAVITY) -> tuple[str, float]:
@@ -42,12 +40,12 @@ def number(value: float | None, digits: int = 3) -> str:
     return f"{value:.{digits}g}"
 
 
-def term_cell(c: dict, term: str, kind: str, gravity: float = STANDARD_GRAVITY, datasheet: float | None = None) -> dict:
-    """One fitted term (a noise.json entry, SI) as it reads: text, its parts in engineers' units, flags."""
+def term_cell(c: Term, term: str, kind: str, gravity: float = STANDARD_GRAVITY, datasheet: float | None = None) -> dict:
+    """One fitted term (of noise.json, SI) as it reads: text, its parts in engineers' units, flags."""
     unit, factor = engineer_unit(term, kind, gravity)
-    bound = not c.get("identifiable", True)
-    flag = c.get("flag")  # set by stages that judge a term outside the model
-    value, lo, hi = (c.get(k) for k in ("value", "lo", "hi"))
+    bound = not c.identifiable
+    flag = c.flag  # set by stages that judge a term outside the model
+    value, lo, hi = c.value, c.lo, c.hi
     scaled = {k: (v * factor if v is not None else None) for k, v in (("value", value), ("lo", lo), ("hi", hi))}
     if bound:
         text = f"< {number(scaled['hi'])} {unit}"
@@ -67,22 +65,14 @@ def signed_cell(value: float | None) -> str:
     return f"{value:.3g}" if value >= 0 else f"negative ({value:.3g}): outside the model"
 
 
-def axis_headlines(noise: dict, sensor: dict, terms: tuple[str, ...] = HEADLINE_TERMS) -> list[dict]:
+def axis_headlines(noise: Noise | None, sensor: dict, terms: tuple[str, ...] = HEADLINE_TERMS) -> list[dict]:
     """Per axis the named terms in engineers' units, with the sensor's datasheet value where given
     (``datasheet: {accel: {N: 400}, gyro: {N: 0.005}}`` in the sensor config, in these same units)."""
     gravity = float(sensor.get("gravity", STANDARD_GRAVITY))
     sheet = sensor.get("datasheet") or {}
     rows = []
-    for axis, fitted in (noise.get("axes") or {}).items():
+    for axis, fitted in (noise.axes if noise else {}).items():
         kind = kind_of(axis)
         cells = [term_cell(fitted[t], t, kind, gravity, (sheet.get(kind) or {}).get(t)) for t in terms if t in fitted]
         rows.append({"axis": axis, "kind": kind, "cells": cells})
     return rows
-
-
-def status_reasons(qc: dict) -> list[str]:
-    """Why a session did not pass: its reasons, or for a warning without any, the checks that warned."""
-    reasons = list(qc.get("reasons") or [])
-    if qc.get("status") == "warn" and not reasons:
-        reasons = [f"{c['name']}: {c['detail']}" for c in qc.get("checks", []) if c.get("status") == "warn"]
-    return reasons

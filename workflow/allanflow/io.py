@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+
 import numpy as np
 import polars as pl
 import pyarrow as pa

@@ -13,7 +13,7 @@ import numpy as np
 import polars as pl
 from matplotlib.figure import Figure  # not pyplot: no GUI state to keep, and half a second less per job
 
-from allanflow.simulate import TERMS
+from allanflow.domain import TERMS
 
 OKABE_ITO = ["#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442", "#000000"]
 TERM_STYLE = {"Q": ":", "N": "--", "B": "-.", "K": (0, (5, 1, 1, 1)), "R": (0, (1, 3))}

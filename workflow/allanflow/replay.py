@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import math
 import statistics
+from dataclasses import replace
 
 from allanflow import study
+from allanflow.contracts import Noise
+from allanflow.domain import TERMS
 from allanflow.fit import ACCEL_UNITS
-from allanflow.simulate import TERMS
 
 OUTCOMES = ("reproduced", "contradicted", "not resolved")
 
@@ -73,32 +75,32 @@ def row(sensor: str, axis: str, term: str, fitted: dict, paper: float | None) ->
             "why": explain(term, printed, fit, paper) if outside else None}  # fmt: skip
 
 
-def session_replay(settings: dict, noise: dict) -> dict | None:
+def session_replay(settings: dict, noise: Noise) -> dict | None:
     """The replay rows of one session's accelerometer axes, or None for a sensor not in the study."""
     sensor = study_sensor(settings)
-    if sensor is None or not noise.get("axes"):
+    if sensor is None or not noise.axes:
         return None
-    paper = noise.get("methods", {}).get("paper", {})
+    paper = (noise.methods or {}).get("paper", {})
     rows = [
-        row(sensor, axis, term, noise["axes"][axis][term], paper.get(axis, {}).get("study_units", {}).get(term))
+        row(sensor, axis, term, noise.axes[axis][term].to_json(), paper.get(axis, {}).get("study_units", {}).get(term))
         for axis in study.AXES.values()
-        if axis in noise["axes"]
+        if axis in noise.axes
         for term in TERMS
     ]
     return {"sensor": sensor, "citation": study.citation(), "rows": rows}
 
 
-def pooled_paper(noises: list[dict]) -> dict[tuple[str, str], float]:
+def pooled_paper(noises: list[Noise]) -> dict[tuple[str, str], float]:
     """(axis, term) -> median over sessions of the paper method in study units."""
     values: dict[tuple[str, str], list[float]] = {}
     for noise in noises:
-        for axis, result in noise.get("methods", {}).get("paper", {}).items():
+        for axis, result in (noise.methods or {}).get("paper", {}).items():
             for term, v in result.get("study_units", {}).items():
                 values.setdefault((axis, term), []).append(v)
     return {k: statistics.median(v) for k, v in values.items()}
 
 
-def comparison_replay(sessions: list[dict], noises: list[dict], pooled_fn) -> dict | None:
+def comparison_replay(sessions: list[dict], noises: list[Noise], pooled_fn) -> dict | None:
     """The comparison's replay: per study sensor its sessions pooled (``pooled_fn`` over a noise table of
     the study sensor names), the rows, the conclusions checked and the errata with this data's values.
 
@@ -106,14 +108,15 @@ def comparison_replay(sessions: list[dict], noises: list[dict], pooled_fn) -> di
     """
     from allanflow.compare import noise_table
 
-    by_sensor: dict[str, list[dict]] = {}
+    by_sensor: dict[str, list[Noise]] = {}
     for s, n in zip(sessions, noises):
-        if s.get("study") and n.get("axes"):
-            accel = {a: v for a, v in n["axes"].items() if a in study.AXES.values()}
-            by_sensor.setdefault(s["study"], []).append({**n, "sensor": s["study"], "axes": accel})
+        if s.get("study") and n.axes:
+            accel = {a: v for a, v in n.axes.items() if a in study.AXES.values()}
+            by_sensor.setdefault(s["study"], []).append(replace(n, axes=accel))
     if not by_sensor:
         return None
-    pool = pooled_fn(noise_table([n for group in by_sensor.values() for n in group]))
+    grouped = [(sensor, n) for sensor, group in by_sensor.items() for n in group]
+    pool = pooled_fn(noise_table([n for _, n in grouped], [sensor for sensor, _ in grouped]))
     rows = []
     for sensor in study.SENSORS:
         paper = pooled_paper(by_sensor.get(sensor, []))
@@ -121,7 +124,7 @@ def comparison_replay(sessions: list[dict], noises: list[dict], pooled_fn) -> di
                  for axis in study.AXES.values() for term in TERMS if (sensor, axis, term) in pool]  # fmt: skip
     return {
         "citation": study.citation(),
-        "sessions": {sensor: [n["session"] for n in group] for sensor, group in by_sensor.items()},
+        "sessions": {sensor: [n.session for n in group] for sensor, group in by_sensor.items()},
         "rows": rows,
         "conclusions": [check(c, pool, sessions) for c in study.CONCLUSIONS],
         "errata": errata(pool),
@@ -215,7 +218,7 @@ def errata(pool: dict) -> dict:
     return {"entries": study.ERRATA, "rows": rows}
 
 
-def comparison_section(sessions: list[dict], noises: list[dict], curves: dict, pooled_fn) -> dict | None:
+def comparison_section(sessions: list[dict], noises: list[Noise], curves: dict, pooled_fn) -> dict | None:
     """The comparison page's replay context with its Fig. 2 (first session of each study sensor), or None.
 
     ``curves`` is the comparison's axis -> [(sensor, session, tau_s, adev)].
@@ -227,7 +230,7 @@ def comparison_section(sessions: list[dict], noises: list[dict], curves: dict, p
     from allanflow.fit import model_adev
     from allanflow.report import data_uri
 
-    noise_of = {n["session"]: n for n in noises}
+    noise_of = {n.session: n for n in noises}
     shown = [ids[0] for sensor in study.SENSORS if (ids := section["sessions"].get(sensor))]
     lines = []
     for sid in shown:
@@ -235,8 +238,8 @@ def comparison_section(sessions: list[dict], noises: list[dict], curves: dict, p
         reference = study.table2_si(sensor)
         for axis in study.AXES.values():
             for _, session, tau, dev in curves.get(axis, []):
-                if session == sid and axis in noise_of[sid]["axes"]:
-                    fitted = {t: c["value"] for t, c in noise_of[sid]["axes"][axis].items()}
+                if session == sid and axis in noise_of[sid].axes:
+                    fitted = {t: c.value for t, c in noise_of[sid].axes[axis].items()}
                     lines.append((sensor, axis, tau, dev, model_adev(tau, fitted), model_adev(tau, reference[axis])))
     section["figure"] = data_uri(plots.study_fig2(lines)) if lines else None
     section["figure_sessions"] = shown

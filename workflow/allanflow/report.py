@@ -15,12 +15,13 @@ import numpy as np
 import polars as pl
 
 from allanflow import plots
+from allanflow.contracts import QC, Noise
+from allanflow.domain import TERMS, is_accel, kind_of
 from allanflow.exports import kalibr_parameters
 from allanflow.fit import model_adev, term_adev
-from allanflow.headline import axis_headlines, kind_of, signed_cell, status_reasons, term_cell
+from allanflow.headline import axis_headlines, signed_cell, term_cell
 from allanflow.replay import session_replay
-from allanflow.simulate import TERMS
-from allanflow.status import session_status
+from allanflow.status import session_status, status_reasons
 from allanflow.units import GYRO_DISPLAY_UNITS, STANDARD_GRAVITY, STUDY_UNITS
 
 
@@ -52,26 +53,25 @@ def data_uri(png: bytes) -> str:
     return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
-def coefficient_rows(noise_axes: dict, sensor: dict | None = None) -> list[dict]:
+def coefficient_rows(noise: Noise, sensor: dict | None = None) -> list[dict]:
     """Rows of the coefficient table: SI with interval, the study's units, engineers' units."""
     gravity = float((sensor or {}).get("gravity", STANDARD_GRAVITY))
     rows = []
-    for axis, terms in noise_axes.items():
-        accel = axis.startswith("a")
+    for axis, terms in noise.axes.items():
         for term in TERMS:
             c = terms[term]
-            study_unit, study_factor = (STUDY_UNITS if accel else GYRO_DISPLAY_UNITS)[term]
+            study_unit, study_factor = (STUDY_UNITS if is_accel(axis) else GYRO_DISPLAY_UNITS)[term]
             rows.append(
                 {
                     "axis": axis,
                     "term": term,
-                    "value": c["value"],
-                    "lo": c["lo"],
-                    "hi": c["hi"],
-                    "unit": c["unit"],
-                    "identifiable": c["identifiable"],
-                    "study": c["value"] * study_factor,
-                    "study_hi": c["hi"] * study_factor,
+                    "value": c.value,
+                    "lo": c.lo,
+                    "hi": c.hi,
+                    "unit": c.unit,
+                    "identifiable": c.identifiable,
+                    "study": c.value * study_factor,
+                    "study_hi": c.hi * study_factor,
                     "study_unit": study_unit,
                     "engineer": term_cell(c, term, kind_of(axis), gravity)["text"],
                 }
@@ -79,24 +79,22 @@ def coefficient_rows(noise_axes: dict, sensor: dict | None = None) -> list[dict]
     return rows
 
 
-def method_rows(noise: dict) -> list[dict]:
+def method_rows(noise: Noise) -> list[dict]:
     """The three methods side by side per axis and term (SI), plus the study's own numbers."""
-    methods = noise.get("methods", {})
+    methods = noise.methods or {}
     rows = []
-    for axis, terms in noise.get("axes", {}).items():
+    for axis, terms in noise.axes.items():
         paper = methods.get("paper", {}).get(axis, {})
         for term in TERMS:
             rows.append(
                 {
                     "axis": axis,
                     "term": term,
-                    "ieee": f"{terms[term]['value']:.3g}"
-                    if terms[term]["identifiable"]
-                    else f"< {terms[term]['hi']:.3g}",
+                    "ieee": f"{terms[term].value:.3g}" if terms[term].identifiable else f"< {terms[term].hi:.3g}",
                     "slopes": methods.get("slopes", {}).get(axis, {}).get(term),
                     "paper_si": signed_cell(paper.get("consistent_si", {}).get(term)),
                     "paper_study": signed_cell(paper.get("study_units", {}).get(term)),
-                    "study_unit": STUDY_UNITS[term][0] if axis.startswith("a") else "(SI)",
+                    "study_unit": STUDY_UNITS[term][0] if is_accel(axis) else "(SI)",
                 }
             )
     return rows
@@ -108,26 +106,27 @@ def gap_times(t: np.ndarray, nominal_dt: float | None) -> list[float]:
     return t[1:][np.diff(t) > 1.5 * nominal_dt].tolist()
 
 
-def figures(samples: pl.DataFrame, qc: dict, allan: pl.DataFrame, noise: dict) -> dict[str, str]:
+def figures(samples: pl.DataFrame, qc: QC, allan: pl.DataFrame, noise: Noise) -> dict[str, str]:
     out = {}
-    trim = qc.get("trim") or {}
-    segment = trim.get("segment")
-    offset = segment["t_start_s"] if segment else 0.0
+    trim = qc.trim
+    offset = trim.segment.t_start_s if trim else 0.0
     if samples.height:
-        cut = offset + trim["warmup_s"] if trim.get("warmup_s") is not None else None
-        kept = (cut, segment["t_stop_s"]) if segment and cut is not None else None
-        nominal = 1.0 / qc["rate_hz"] if qc.get("rate_hz") else None
+        cut = offset + trim.warmup_s if trim else None
+        kept = (cut, trim.segment.t_stop_s) if trim else None
+        nominal = 1.0 / qc.rate_hz if qc.rate_hz else None
         t = samples["t"].to_numpy()  # read once: a long record's time column is large
-        cuts = [(c["t_start_s"], c["t_stop_s"]) for c in trim.get("cuts", [])]
+        cuts = [(c.t_start_s, c.t_stop_s) for c in trim.cuts] if trim else []
         out["timeseries"] = data_uri(plots.timeseries(samples, t, cut, kept, gap_times(t, nominal), cuts))
-    if trim.get("warmup_evidence"):
-        out["warmup"] = data_uri(plots.warmup(trim["warmup_evidence"], trim["warmup_s"], offset))
+    if trim:  # the plot reads the evidence as the JSON file holds it
+        out["warmup"] = data_uri(plots.warmup(trim.warmup_evidence.to_json(), trim.warmup_s, offset))
+    # the plots read the fitted terms as plain {term: {value, lo, hi, ...}} per axis
+    fitted = {axis: {t: c.to_json() for t, c in terms.items()} for axis, terms in noise.axes.items()}
     if allan.height:
-        excluded = {a: q.get("excluded", []) for a, q in noise.get("fit_quality", {}).items()}
-        out["adev"] = data_uri(plots.adev_panels(allan, noise.get("axes", {}), model_adev, term_adev, excluded))
-        if noise.get("axes"):
-            out["residuals"] = data_uri(plots.residuals(allan, noise["axes"], model_adev))
-    temperature = trim.get("temperature") or {}
+        excluded = {a: q.get("excluded", []) for a, q in (noise.fit_quality or {}).items()}
+        out["adev"] = data_uri(plots.adev_panels(allan, fitted, model_adev, term_adev, excluded))
+        if noise.axes:
+            out["residuals"] = data_uri(plots.residuals(allan, fitted, model_adev))
+    temperature = (trim.temperature if trim else None) or {}
     if temperature.get("block_means"):
         out["temperature"] = data_uri(
             plots.bias_vs_temperature(temperature["block_means"], temperature["coefficients"])
@@ -144,14 +143,17 @@ def reject_summary(rejects: pl.DataFrame) -> list[dict]:
 
 
 def render_session(
-    settings: dict, samples: pl.DataFrame, rejects: pl.DataFrame, qc: dict, allan: pl.DataFrame, noise: dict
+    settings: dict, samples: pl.DataFrame, rejects: pl.DataFrame, qc: QC, allan: pl.DataFrame, noise: Noise
 ) -> str:
     """The session page as an HTML string (its badge and reasons: the session's final status)."""
+    from dataclasses import replace
+
     final = session_status(qc, noise)
-    qc = {**qc, "status": final["status"], "reasons": final["reasons"], "failed_stage": final["stage"]}
-    ingest = qc.get("ingest", {})
+    reasons = status_reasons(final, qc)
+    qc = replace(qc, status=final.status, reasons=final.reasons)
+    ingest = qc.ingest
     identity = {key: ingest.get(key) for key in ("dialect", "encoding", "clock", "duration_s", "n_samples")}
-    identity["warmup_method"] = (qc.get("trim") or {}).get("warmup_method")
+    identity["warmup_method"] = qc.trim.warmup_method if qc.trim else None
     identity["model"] = settings["sensor"].get("model", "")
     context = {
         "s": settings,
@@ -159,16 +161,16 @@ def render_session(
         "ingest": identity,
         "noise": noise,
         "figures": figures(samples, qc, allan, noise),
-        "coefficients": coefficient_rows(noise.get("axes", {}), settings["sensor"]),
+        "coefficients": coefficient_rows(noise, settings["sensor"]),
         "methods": method_rows(noise),
         "kalibr": [p for p in kalibr_parameters(noise) if p["value"] is not None],
         "rejects": reject_summary(rejects),
         "headline": axis_headlines(noise, settings["sensor"]),
-        "reasons": status_reasons(qc),
-        "flagged_checks": [c for c in qc.get("checks", []) if c["status"] != "pass"],
-        "passed_checks": [c for c in qc.get("checks", []) if c["status"] == "pass"],
+        "reasons": reasons,
+        "flagged_checks": [c for c in qc.checks if c.status != "pass"],
+        "passed_checks": [c for c in qc.checks if c.status == "pass"],
         "n_rejects": rejects.height,
-        "kept_s": (qc["n_samples"] / qc["rate_hz"]) if qc.get("rate_hz") else None,
+        "kept_s": (qc.n_samples / qc.rate_hz) if qc.rate_hz else None,
         "study": session_replay(settings, noise),
     }
     return environment().get_template("session.html.j2").render(**context)
@@ -178,10 +180,10 @@ def run(
     settings: dict, samples_path: str, rejects_path: str, qc_path: str, allan_path: str, noise_path: str, out: str
 ) -> None:
     """The report stage: every output of the session -> report.html."""
-    from allanflow.io import ColumnTable, read_json, read_table
+    from allanflow.io import ColumnTable, read_table
 
     samples = ColumnTable(samples_path)  # plotted one channel at a time
     allan, _ = read_table(allan_path)
     rejects = pl.read_csv(rejects_path, schema={"line": pl.Int64, "reason": pl.Utf8, "text": pl.Utf8})
-    html = render_session(settings, samples, rejects, read_json(qc_path), allan, read_json(noise_path))
+    html = render_session(settings, samples, rejects, QC.read(qc_path), allan, Noise.read(noise_path))
     Path(out).write_text(html, encoding="utf-8")

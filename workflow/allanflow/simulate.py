@@ -16,13 +16,12 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
+from allanflow.domain import TERMS
 from allanflow.units import (
     MPU6050_ACCEL_LSB_PER_G,
     MPU6050_GYRO_LSB_PER_DPS,
     STANDARD_GRAVITY,
 )
-
-TERMS = ("Q", "N", "B", "K", "R")
 
 
 @dataclass(frozen=True)

@@ -8,32 +8,32 @@ run's exit status is non-zero: ``fail`` when any session failed, ``warn`` when a
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-from allanflow.headline import axis_headlines, status_reasons
-from allanflow.status import session_status
+from allanflow.contracts import QC, Noise
+from allanflow.domain import STATUS_RANK
+from allanflow.headline import axis_headlines
+from allanflow.status import session_status, status_reasons
 
 FAIL_RUN_ON = ("fail", "warn", "never")
-STATUS_RANK = {"pass": 0, "warn": 1, "fail": 2}
 
 
 def session_summary(results_dir: str | Path, session: str, sensor: dict | None = None) -> dict:
     """One session's line of the summary, from its qc.json and noise.json (missing files: incomplete)."""
     folder = Path(results_dir) / session
     try:
-        qc = json.loads((folder / "qc.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        qc = QC.read(folder / "qc.json")
+    except (OSError, ValueError):  # ContractError is a ValueError: a file that is not a qc.json
         return {"session": session, "status": "fail", "reasons": ["incomplete: its jobs did not finish (see results/logs)"],
                 "axes": [], "report": None}  # fmt: skip
     try:
-        noise = json.loads((folder / "noise.json").read_text(encoding="utf-8"))
+        noise = Noise.read(folder / "noise.json")
     except (OSError, ValueError):
-        noise = {}
+        noise = None
     final = session_status(qc, noise)  # a failure after the trim (allan, fit) is the session's status too
-    reasons = status_reasons({**qc, "status": final["status"], "reasons": final["reasons"]})
+    reasons = status_reasons(final, qc)
     report = folder / "report.html"
-    return {"session": session, "sensor": qc.get("sensor"), "status": final["status"], "reasons": reasons,
+    return {"session": session, "sensor": qc.sensor, "status": final.status, "reasons": reasons,
             "axes": axis_headlines(noise, sensor or {}, ("N", "B")),
             "report": str(report) if report.is_file() else None}  # fmt: skip
 

@@ -19,8 +19,8 @@ import numpy as np
 import polars as pl
 from scipy.optimize import OptimizeWarning, curve_fit
 
-from allanflow import AXES
 from allanflow.checks import white_sigma
+from allanflow.domain import AXES
 
 DEFAULT_BLOCK_S = 60.0
 MIN_BLOCKS = 12
@@ -371,7 +371,7 @@ def _static_checks(info: dict, checks: dict, qc_settings: dict, check) -> list[d
             detail = f"no usable static stretch: the longest lasts {longest_s:.0f} s (at least {min_kept:.0f} s needed); {detail}"
         out.append(check("static", status, len(pieces), detail))
         if "accel_mean" in seg:
-            from allanflow import ACCEL_AXES
+            from allanflow.domain import ACCEL_AXES
 
             means = dict(zip(ACCEL_AXES, seg["accel_mean"]))
             policy = Policy.from_config(qc_settings)
