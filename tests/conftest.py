@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -99,3 +100,34 @@ def built(tmp_path_factory, repo):
     result = snakemake(root)
     assert result.returncode == 0, result.stderr[-3000:]
     return root
+
+
+def assert_outputs_match_schemas(results: Path, repo: Path) -> int:
+    """Every session's JSON files and Parquet metadata validate against the schemas published in
+    docs/schemas/ (with jsonschema, independently of the contracts that wrote them); returns how many
+    documents were checked."""
+    import jsonschema
+    from allanflow.io import read_meta
+
+    def schema(name: str) -> jsonschema.Draft202012Validator:
+        return jsonschema.Draft202012Validator(json.loads((repo / "docs" / "schemas" / name).read_text()))
+
+    by_file = {"checks.json": schema("checks.schema.json"), "qc.json": schema("qc.schema.json"),
+               "noise.json": schema("noise.schema.json")}  # fmt: skip
+    trimmed, allan = schema("trimmed-metadata.schema.json"), schema("allan-metadata.schema.json")
+    failure = schema("samples-failure-metadata.schema.json")
+    checked = 0
+    for folder in sorted(p for p in results.iterdir() if (p / "qc.json").is_file()):
+        for name, validator in by_file.items():
+            validator.validate(json.loads((folder / name).read_text()))
+            checked += 1
+        trimmed.validate(read_meta(folder / "trimmed.parquet"))
+        for path in folder.glob("allan*.parquet"):
+            allan.validate(read_meta(path))
+            checked += 1
+        samples = read_meta(folder / "samples.parquet")
+        if samples.get("status") == "fail":
+            failure.validate(samples)
+            checked += 1
+        checked += 1
+    return checked

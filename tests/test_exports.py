@@ -9,20 +9,25 @@ import math
 import pytest
 import yaml
 from allanflow import exports
+from allanflow.contracts import QC, Noise
+from allanflow.domain import ACCEL_AXES
 
 cv2 = pytest.importorskip("cv2")
 
 ACC = {"N": 2e-3, "K": 3e-5}
 NOISE = {
     "session": "s1",
-    "status": "ok",
+    "sensor": "mpu",
+    "confidence": 0.95,
+    "method": "ieee",
+    "status": "pass",
     "axes": {
-        "ax": {"N": {"value": 1e-3, "lo": 9e-4, "hi": 1.1e-3, "identifiable": True},
-               "K": {"value": 1e-5, "lo": 8e-6, "hi": 1.2e-5, "identifiable": True}},
-        "ay": {"N": {"value": ACC["N"], "lo": 1.9e-3, "hi": 2.1e-3, "identifiable": True},
-               "K": {"value": 0.0, "lo": 0.0, "hi": ACC["K"], "identifiable": False}},
-        "gx": {"N": {"value": 1e-4, "lo": 9e-5, "hi": 1.1e-4, "identifiable": True},
-               "K": {"value": 1e-6, "lo": 8e-7, "hi": 1.2e-6, "identifiable": True}},
+        "ax": {"N": {"value": 1e-3, "lo": 9e-4, "hi": 1.1e-3, "identifiable": True, "unit": "m/s^2/sqrt(Hz)"},
+               "K": {"value": 1e-5, "lo": 8e-6, "hi": 1.2e-5, "identifiable": True, "unit": "m/s^3/sqrt(Hz)"}},
+        "ay": {"N": {"value": ACC["N"], "lo": 1.9e-3, "hi": 2.1e-3, "identifiable": True, "unit": "m/s^2/sqrt(Hz)"},
+               "K": {"value": 0.0, "lo": 0.0, "hi": ACC["K"], "identifiable": False, "unit": "m/s^3/sqrt(Hz)"}},
+        "gx": {"N": {"value": 1e-4, "lo": 9e-5, "hi": 1.1e-4, "identifiable": True, "unit": "rad/s/sqrt(Hz)"},
+               "K": {"value": 1e-6, "lo": 8e-7, "hi": 1.2e-6, "identifiable": True, "unit": "rad/s^2/sqrt(Hz)"}},
     },
 }  # fmt: skip
 KALIBR_KEYS = {
@@ -38,7 +43,7 @@ KALIBR_KEYS = {
 @pytest.fixture
 def written(tmp_path):
     (tmp_path / "noise.json").write_text(json.dumps(NOISE))
-    (tmp_path / "qc.json").write_text(json.dumps({"rate_hz": 200.0}))
+    QC("s1", "mpu", "pass", (), 200.0, 1000, 0.0, ()).write(tmp_path / "qc.json")
     settings = {"session": "s1", "sensor": {}, "rostopic": "/bench/imu", "export": {"inflate_noise": 2.0}}
     exports.run(str(tmp_path / "noise.json"), str(tmp_path / "qc.json"), settings, str(tmp_path))
     return tmp_path
@@ -94,7 +99,7 @@ def test_discrete_noise_follows_the_sample_rate(written):
 
 
 def test_accelerometer_only_log_gets_placeholder_gyro_keys(tmp_path):
-    noise = {**NOISE, "axes": {a: t for a, t in NOISE["axes"].items() if a[0] == "a"}}
+    noise = Noise.from_json({**NOISE, "axes": {a: t for a, t in NOISE["axes"].items() if a in ACCEL_AXES}})
     terms = exports.estimator_terms(noise, 100.0)
     data = yaml.safe_load(exports.kalibr_yaml(noise, terms))
     assert set(data) == KALIBR_KEYS and data["rostopic"] == "/imu0"
@@ -103,8 +108,8 @@ def test_accelerometer_only_log_gets_placeholder_gyro_keys(tmp_path):
 
 
 def test_failed_session_writes_files_that_say_why(tmp_path):
-    (tmp_path / "noise.json").write_text(json.dumps({"status": "fail", "reason": "file is empty", "axes": {}}))
-    (tmp_path / "qc.json").write_text(json.dumps({"rate_hz": None}))
+    Noise.failed("s", "mpu", "file is empty", stage="ingest").write(tmp_path / "noise.json")
+    QC.failed("s", "mpu", "file is empty", stage="ingest").write(tmp_path / "qc.json")
     paths = exports.run(str(tmp_path / "noise.json"), str(tmp_path / "qc.json"), {"session": "s"}, str(tmp_path))
     assert "file is empty" in paths[0].read_text()
     assert json.loads(paths[-1].read_text())["status"] == "fail"

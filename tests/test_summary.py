@@ -2,23 +2,21 @@
 
 from __future__ import annotations
 
-import json
-
 import pytest
+from allanflow.contracts import QC, Noise, Term
 from allanflow.summary import collect, exit_code, render_text
 
 
 def session_files(root, session, status, reasons=(), axes=None):
     folder = root / session
     folder.mkdir(parents=True)
-    qc = {"session": session, "sensor": "mpu", "status": status, "reasons": list(reasons), "checks": []}
-    (folder / "qc.json").write_text(json.dumps(qc))
-    (folder / "noise.json").write_text(json.dumps({"status": "ok", "axes": axes or {}}))
+    QC(session, "mpu", status, tuple(reasons), 200.0, 1000, 0.0, ()).write(folder / "qc.json")
+    Noise(session, "mpu", 0.95, "ieee", "pass", axes or {}).write(folder / "noise.json")
     (folder / "report.html").write_text("<html></html>")
 
 
-N = {"value": 4e-3, "lo": 3.9e-3, "hi": 4.1e-3, "identifiable": True}
-B = {"value": 0.0, "lo": 0.0, "hi": 2e-4, "identifiable": False}
+N = Term(4e-3, 3.9e-3, 4.1e-3, True, "m/s^2/sqrt(Hz)")
+B = Term(0.0, 0.0, 2e-4, False, "m/s^2")
 
 
 @pytest.fixture
@@ -66,8 +64,8 @@ def test_cli_summary_sets_the_exit_status(results, tmp_path, monkeypatch, capsys
 
 def test_a_failure_after_the_trim_is_the_sessions_status(tmp_path):
     session_files(tmp_path, "late", "pass")
-    failed = {"status": "fail", "stage": "fit", "reason": "the Allan deviation is zero on every axis", "axes": {}}
-    (tmp_path / "late" / "noise.json").write_text(json.dumps(failed))
+    failed = Noise.failed("late", "mpu", "the Allan deviation is zero on every axis", stage="fit")
+    failed.write(tmp_path / "late" / "noise.json")
     (row,) = collect(tmp_path, ["late"])
     assert row["status"] == "fail" and row["reasons"] == ["fit: the Allan deviation is zero on every axis"]
     assert exit_code([row], "fail") == 1

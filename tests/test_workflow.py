@@ -10,7 +10,7 @@ import polars as pl
 import pytest
 import yaml
 from allanflow.simulate import PROFILES, simulate_session, write_mpu6050_log
-from conftest import SESSION_FILES, make_project, scheduled, snakemake
+from conftest import SESSION_FILES, assert_outputs_match_schemas, make_project, scheduled, snakemake
 
 
 def test_builds_every_contract_output(built):
@@ -21,6 +21,10 @@ def test_builds_every_contract_output(built):
     table = pl.read_csv(built / "results" / "comparison" / "noise_table.csv")
     assert table.columns == ["session", "sensor", "axis", "term", "value", "lo", "hi", "unit", "identifiable"]
     assert table.height == (6 + 6 + 3) * 5
+
+
+def test_every_session_file_validates_against_its_published_schema(built, repo):
+    assert assert_outputs_match_schemas(built / "results", repo) == 3 * 6
 
 
 def test_outputs_hold_computed_values(built):
@@ -64,7 +68,7 @@ def test_new_session_schedules_only_its_jobs_and_the_comparison(built, tmp_path)
     assert counts == expected | {"all": 1}
 
 
-def test_failed_session_fails_the_run_and_the_summary_says_why(built, tmp_path):
+def test_failed_session_fails_the_run_and_the_summary_says_why(built, tmp_path, repo):
     """A broken log beside good ones: every session completes, the end-of-run screen names the failed
     one and its reason, the exit status is non-zero (fail_run_on: fail); a 5-minute record runs with its
     own min_kept_s: 120."""
@@ -92,6 +96,7 @@ def test_failed_session_fails_the_run_and_the_summary_says_why(built, tmp_path):
     assert "short" in screen and "results/short/report.html" in screen
     comparison = (root / "results" / "comparison" / "report.html").read_text()
     assert "m2" in comparison and "fail" in comparison
+    assert assert_outputs_match_schemas(root / "results", repo) == 4 * 6 + 1  # m2's failed samples.parquet too
 
 
 def test_bad_config_stops_before_any_job_with_one_line(built, tmp_path):

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
-from allanflow.domain import TERMS, is_accel
+from allanflow.domain import TERMS, is_accel, kind_of
 
 BIAS_FACTOR = 2 * math.log(2) / math.pi  # plateau of flicker noise in the Allan variance
 CONFIDENCE = 0.95
@@ -682,10 +682,10 @@ def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[st
     (excluded ranges, goodness of fit); see the section comment above."""
     by_kind: dict[str, float] = {}  # one filter per sensor kind: its axes keep one tau set, one bootstrap
     for axis, value in filter_tau_s.items():
-        by_kind[axis[0]] = max(by_kind.get(axis[0], 0.0), value or 0.0)
+        by_kind[kind_of(axis)] = max(by_kind.get(kind_of(axis), 0.0), value or 0.0)
     quality: dict[str, dict] = {}
     for axis, r in list(rows.items()):
-        keep, excluded = filter_exclusion(r, by_kind.get(axis[0], 0.0))
+        keep, excluded = filter_exclusion(r, by_kind.get(kind_of(axis), 0.0))
         rows[axis] = r.filter(pl.Series(keep)) if excluded else r
         quality[axis] = {"excluded": excluded}
     fits = {axis: point_fit(r) for axis, r in rows.items()}

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from scipy import special
 
+from allanflow.domain import kind_of
+
 LIMITS = ("temp_span_warn_c", "temp_span_fail_c", "temp_ramp_warn_c_per_h")  # qc keys (defaults: the schema)
 MIN_BLOCKS = 10
 TARGET_BLOCKS = 200
@@ -21,7 +23,7 @@ MIN_BLOCK_S = 10.0
 RAMP_WINDOW_SHARE = 0.1  # the ramp is the steepest slope over a tenth of the stretch (at least 10 min)
 MIN_SPAN_C = 0.2  # block means spanning less than this say nothing about a coefficient
 JACKKNIFE_GROUPS = 10
-UNITS = {"a": "m/s^2/degC", "g": "rad/s/degC"}
+UNITS = {"accel": "m/s^2/degC", "gyro": "rad/s/degC"}
 
 
 def blocks(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -127,7 +129,7 @@ def coefficients(t: np.ndarray, temp: np.ndarray, columns: dict) -> tuple[dict[s
         block_means[axis] = means.tolist()
         c = bias_coefficient(temp_means, means)
         if c is not None:
-            out[axis] = {**c, "unit": UNITS[axis[0]]}
+            out[axis] = {**c, "unit": UNITS[kind_of(axis)]}
     return out, block_means
 
 

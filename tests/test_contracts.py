@@ -1,0 +1,164 @@
+"""Contracts between the stages: JSON forms round-trip, the generated schemas are the published ones and
+accept exactly what the contracts write, failed forms are valid files, and the module is cheap to import."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import pytest
+from allanflow import contracts
+from allanflow.contracts import (
+    QC,
+    AllanMeta,
+    Check,
+    Checks,
+    ContractError,
+    IngestFailure,
+    Noise,
+    Segment,
+    Term,
+    TrimmedMeta,
+)
+from allanflow.domain import AXES, STATUSES, TERMS, is_accel, kind_of
+from hypothesis import given
+from hypothesis import strategies as st
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGE = REPO / "workflow" / "allanflow"
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+text = st.text(max_size=20)
+statuses = st.sampled_from(STATUSES)
+checks = st.builds(Check, text, statuses, st.none() | finite | st.integers(-(2**40), 2**40), text)
+segments = st.builds(Segment, st.integers(0, 10**9), st.integers(0, 10**9), finite, finite, st.integers(0, 10**9),
+                     st.none() | st.tuples(finite, finite, finite))  # fmt: skip
+terms = st.builds(Term, finite, finite, finite, st.booleans(), text, st.none() | text)
+axes = st.dictionaries(st.sampled_from(AXES), st.fixed_dictionaries({t: terms for t in TERMS}), max_size=6)
+noises = st.builds(Noise, text, text, finite, st.just("ieee"), statuses, axes,
+                   warnings=st.none() | st.lists(text).map(tuple), stage=st.none() | text, reason=st.none() | text)  # fmt: skip
+qcs = st.builds(QC, text, text, statuses, st.lists(text, max_size=3).map(tuple), st.none() | finite,
+                st.integers(0, 10**9), st.none() | finite, st.lists(checks, max_size=4).map(tuple),
+                stage=st.none() | text)  # fmt: skip
+checks_files = st.builds(Checks, statuses, st.lists(checks, max_size=4).map(tuple),
+                         st.lists(segments, max_size=3).map(tuple), st.none() | finite)  # fmt: skip
+
+
+def published(cls) -> jsonschema.Draft202012Validator:
+    return jsonschema.Draft202012Validator(
+        json.loads((REPO / "docs" / "schemas" / contracts.schema_file(cls)).read_text())
+    )
+
+
+def test_published_schemas_are_what_the_contracts_generate():
+    """docs/schemas/ is generated (python -m allanflow.contracts docs/schemas): it may not drift."""
+    committed = {p.name: p.read_text() for p in (REPO / "docs" / "schemas").glob("*.schema.json")}
+    generated = {name: contracts.schema_text(schema) for name, schema in contracts.schemas().items()}
+    assert committed == generated
+
+
+@pytest.mark.parametrize("cls", contracts.PUBLISHED)
+def test_generated_schema_is_a_valid_draft_2020_12_schema(cls):
+    jsonschema.Draft202012Validator.check_schema(cls.json_schema())
+
+
+@given(st.one_of(noises, qcs, checks_files))
+def test_json_form_round_trips_and_matches_the_published_schema(obj):
+    data = obj.validated_json()
+    assert type(obj).from_json(json.loads(json.dumps(data))) == obj
+    published(type(obj)).validate(data)
+
+
+@pytest.mark.parametrize(
+    "failed",
+    [
+        Checks.failed("raw/x.log: file is empty"),
+        QC.failed("s", "mpu", "raw/x.log: file is empty", stage="trim"),
+        TrimmedMeta.failed("no usable stretch"),
+        AllanMeta.failed("s", "trimmed table violates its schema", taus=10, confidence=0.683),
+        Noise.failed("s", "mpu", "the Allan deviation is\nzero", stage="fit"),
+        IngestFailure.failed("s", "raw/x.log", "raw/x.log: not a log"),
+    ],
+)
+def test_failed_forms_are_valid_files_that_say_why(failed, tmp_path):
+    path = tmp_path / "out.json"
+    failed.write(path)
+    data = json.loads(path.read_text())
+    published(type(failed)).validate(data)
+    assert data["status"] == "fail" and type(failed).read(path) == failed
+    reason = data.get("reason") or data.get("reasons", [None])[0]
+    assert reason and "\n" not in reason
+
+
+def test_a_status_outside_the_vocabulary_is_refused_on_write(tmp_path):
+    bad = Noise("s", "mpu", 0.95, "ieee", "ok", {})
+    with pytest.raises(ContractError, match="status: 'ok', expected one of pass, warn, fail"):
+        bad.write(tmp_path / "noise.json")
+    assert not (tmp_path / "noise.json").exists()
+    with pytest.raises(jsonschema.ValidationError):
+        published(Noise).validate(bad.to_json())
+
+
+def test_nan_in_a_number_that_may_not_be_missing_is_refused():
+    """NaN is written as null; a term's value may not be null, so the writer refuses it."""
+    term = Term(math.nan, 0.0, 1.0, True, "m/s^2")
+    with pytest.raises(ContractError, match=r"axes\.ax\.N\.value"):
+        Noise("s", "mpu", 0.95, "ieee", "pass", {"ax": {"N": term}}).validated_json()
+
+
+def test_unknown_or_missing_keys_are_refused_on_read():
+    good = Noise.failed("s", "mpu", "why").to_json()
+    with pytest.raises(ContractError, match="unknown keys colour"):
+        Noise.from_json(good | {"colour": "red"})
+    with pytest.raises(ContractError, match="missing key 'axes'"):
+        Noise.from_json({k: v for k, v in good.items() if k != "axes"})
+
+
+def test_optional_keys_are_absent_and_an_empty_trim_is_an_empty_object():
+    """The files keep their shapes: a passing noise.json has no stage or reason, a failed qc.json an
+    empty trim object."""
+    data = QC.failed("s", "mpu", "why").to_json()
+    assert data["trim"] == {} and QC.from_json(data).trim is None
+    assert "reason" not in Noise("s", "mpu", 0.95, "ieee", "pass", {}).to_json()
+
+
+def test_the_contracts_module_imports_no_heavy_library():
+    """Every stage imports it: no numpy, polars, pandas, pandera, matplotlib or jsonschema."""
+    code = "import sys, allanflow.contracts, allanflow.status; print(sorted(sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    loaded = {name.split(".")[0] for name in json.loads(out.replace("'", '"'))}
+    assert not loaded & {"numpy", "polars", "pandas", "pandera", "matplotlib", "jsonschema", "pyarrow", "yaml"}
+
+
+def test_kind_of_every_axis():
+    assert [kind_of(a) for a in AXES] == ["accel"] * 3 + ["gyro"] * 3
+    assert is_accel("az") and not is_accel("gx")
+    with pytest.raises(ValueError, match="unknown 'temp_c'"):
+        kind_of("temp_c")
+
+
+# Modules left to the ingest subsystem's restructuring, and plots.py's figure code (its unit labels).
+PREFIX_ALLOWED = {"ingest.py", "tables.py", "_kernels.py", "timing.py", "csvformats.py", "plots.py"}
+PREFIX_IDIOMS = re.compile(r"""startswith\(["'][ag]["']\)|\[0\]\s*==\s*["'][ag]["']|axis\[0\]|name\[0\]""")
+
+
+def test_accelerometer_or_gyro_is_decided_by_the_domain_module_not_by_a_name_prefix():
+    offenders = [
+        f"{path.name}:{number}: {line.strip()}"
+        for path in sorted(PACKAGE.glob("*.py"))
+        if path.name not in PREFIX_ALLOWED
+        for number, line in enumerate(path.read_text().splitlines(), 1)
+        if PREFIX_IDIOMS.search(line)
+    ]
+    assert offenders == []
+
+
+def test_no_stage_imports_the_simulator_for_the_vocabulary():
+    for path in sorted(PACKAGE.glob("*.py")):
+        if path.name not in ("simulate.py", "cli.py"):
+            assert "from allanflow.simulate import TERMS" not in path.read_text(), path.name
