@@ -4,18 +4,13 @@ from __future__ import annotations
 
 import pytest
 from allanflow.compare import noise_table, pooled, ranking, verdicts
+from allanflow.contracts import Noise, Term
 
 
-def noise(session: str, sensor: str, n: tuple[float, float, float], identifiable: bool = True) -> dict:
+def noise(session: str, sensor: str, n: tuple[float, float, float], identifiable: bool = True) -> Noise:
     value, lo, hi = n
-    term = {
-        "value": value,
-        "lo": lo if identifiable else 0.0,
-        "hi": hi,
-        "unit": "m/s^1.5",
-        "identifiable": identifiable,
-    }
-    return {"session": session, "sensor": sensor, "axes": {"az": {"N": term}}}
+    term = Term(value, lo if identifiable else 0.0, hi, identifiable, "m/s^1.5")
+    return Noise(session, sensor, 0.95, "ieee", "pass", {"az": {"N": term}})
 
 
 def test_verdict_separates_only_where_intervals_do_not_overlap():

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from allanflow import replay, study
 from allanflow.compare import pooled
+from allanflow.contracts import Noise, Term
 from allanflow.simulate import PROFILES, TERMS, simulate_session
 from conftest import SHARED
 
@@ -73,7 +74,7 @@ def fitted(value: float, lo: float, hi: float, identifiable: bool = True) -> dic
     return {"value": value, "lo": lo, "hi": hi, "identifiable": identifiable, "unit": "m/s^1.5"}
 
 
-def noise_for(sensor: str, session: str, scale: float = 1.0, k_face_value: bool = False) -> dict:
+def noise_for(sensor: str, session: str, scale: float = 1.0, k_face_value: bool = False) -> Noise:
     """A session's noise.json whose every term sits at Table 2 (consistent SI) with a +-5 % interval."""
     axes = {}
     for axis, terms in study.table2_si(sensor).items():
@@ -86,10 +87,11 @@ def noise_for(sensor: str, session: str, scale: float = 1.0, k_face_value: bool 
     paper = {
         a: {"study_units": {t: study.from_si(t, c["value"]) for t, c in terms.items()}} for a, terms in axes.items()
     }
-    return {"session": session, "sensor": sensor.lower(), "axes": axes, "methods": {"paper": paper}}
+    return Noise.from_json({"session": session, "sensor": sensor.lower(), "confidence": 0.95, "method": "ieee",
+                            "status": "pass", "axes": axes, "methods": {"paper": paper}})  # fmt: skip
 
 
-def sessions_and_noises(**kwargs) -> tuple[list[dict], list[dict]]:
+def sessions_and_noises(**kwargs) -> tuple[list[dict], list[Noise]]:
     noises = [noise_for("MPU6050", "m1"), noise_for("A302EX", "a1", **kwargs)]
     sessions = [{"session": "m1", "study": "MPU6050", "gravity_error": 0.4},
                 {"session": "a1", "study": "A302EX", "gravity_error": 0.01}]  # fmt: skip
@@ -130,8 +132,8 @@ def test_replay_marks_an_unexplained_disagreement():
 
 def test_replay_checks_conclusions_only_where_intervals_separate():
     sessions, noises = sessions_and_noises()
-    for axis in noises[1]["axes"].values():  # the A302EX's N only as an upper bound
-        axis["N"] = fitted(axis["N"]["value"], 0.0, 2 * axis["N"]["value"], identifiable=False)
+    for axis in noises[1].axes.values():  # the A302EX's N only as an upper bound
+        axis["N"] = Term.from_json(fitted(axis["N"].value, 0.0, 2 * axis["N"].value, identifiable=False))
     section = replay.comparison_replay(sessions, noises, pooled)
     noisier = next(c for c in section["conclusions"] if "clearly noisier" in c["text"])
     assert noisier["outcome"] == "not resolved"
