@@ -131,7 +131,7 @@ def test_session_settings_carry_min_kept_s_rostopic_and_export(repo):
     validate(cfg, base_dir=repo)
     settings = session_settings(cfg, "s1")
     assert settings["qc"]["min_kept_s"] == 120 and settings["qc"]["gap_factor"] == 3 and cfg["qc"]["min_kept_s"] == 900
-    assert settings["rostopic"] == "/bench/imu" and settings["export"] == {"inflate_noise": 10}
+    assert settings["rostopic"] == "/bench/imu" and settings["export"] == {"inflate_noise": 10, "inflate_walk": 1.0}
     assert session_settings(GOOD, "s1")["rostopic"] == "/imu0"
 
 

@@ -44,7 +44,12 @@ KALIBR_KEYS = {
 def written(tmp_path):
     (tmp_path / "noise.json").write_text(json.dumps(NOISE))
     QC("s1", "mpu", "pass", (), 200.0, 1000, 0.0, ()).write(tmp_path / "qc.json")
-    settings = {"session": "s1", "sensor": {}, "rostopic": "/bench/imu", "export": {"inflate_noise": 2.0}}
+    settings = {
+        "session": "s1",
+        "sensor": {},
+        "rostopic": "/bench/imu",
+        "export": {"inflate_noise": 2.0, "inflate_walk": 1.0},
+    }
     exports.run(str(tmp_path / "noise.json"), str(tmp_path / "qc.json"), settings, str(tmp_path))
     return tmp_path
 

@@ -8,6 +8,7 @@ import numpy as np
 import polars as pl
 import pytest
 from allanflow.checks import Policy, run_checks
+from allanflow.contracts import Noise
 from allanflow.exports import estimator_terms, kalibr_yaml
 from allanflow.fit import fit_session, white_region
 from allanflow.ingest import ingest
@@ -71,7 +72,8 @@ def test_misfit_marks_every_term_a_bound_and_kalibr_says_so(filtered):
         assert any(e["tau_lo_s"] >= 50 and e["tau_hi_s"] <= 500 for e in excluded)
     else:
         assert not any(c["identifiable"] for c in noise["axes"]["ax"].values())
-        session = {"session": "s", **noise}
+        session = Noise.from_json({"session": "s", "sensor": "s", "confidence": 0.95, "method": "ieee", "status": "pass",
+                                   **noise})  # fmt: skip
         text = kalibr_yaml(session, estimator_terms(session, RATE))
         assert "upper bound" in text.split("accelerometer_noise_density")[1]
 

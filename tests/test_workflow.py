@@ -24,7 +24,9 @@ def test_builds_every_contract_output(built):
 
 
 def test_every_session_file_validates_against_its_published_schema(built, repo):
-    assert assert_outputs_match_schemas(built / "results", repo) == 3 * 6
+    assert (
+        assert_outputs_match_schemas(built / "results", repo) == 3 * 5
+    )  # checks, qc, noise, trimmed and allan metadata
 
 
 def test_outputs_hold_computed_values(built):
@@ -96,7 +98,7 @@ def test_failed_session_fails_the_run_and_the_summary_says_why(built, tmp_path, 
     assert "short" in screen and "results/short/report.html" in screen
     comparison = (root / "results" / "comparison" / "report.html").read_text()
     assert "m2" in comparison and "fail" in comparison
-    assert assert_outputs_match_schemas(root / "results", repo) == 4 * 6 + 1  # m2's failed samples.parquet too
+    assert assert_outputs_match_schemas(root / "results", repo) == 4 * 5 + 1  # m2's failed samples.parquet too
 
 
 def test_bad_config_stops_before_any_job_with_one_line(built, tmp_path):

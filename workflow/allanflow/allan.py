@@ -310,7 +310,7 @@ def run(trimmed_path: str, qc_path: str, settings: dict, out: str, threads: int 
     from allanflow.io import ColumnTable, write_table
     from allanflow.schemas import AllanTable, Trimmed, violations
 
-    kinds = list(settings.get("kinds", []))
+    kinds = list(settings["kinds"])
     if len(kinds_out) != len(kinds):
         raise ValueError(f"allan: {len(kinds)} extra kinds in the settings but {len(kinds_out)} output paths")
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))

@@ -275,6 +275,11 @@ def section_defaults(section: str) -> dict:
     return _with_defaults(_copy(node.get("default", {})), node)
 
 
+def session_default(key: str):
+    """The schema's default of a session key (``warmup``, ``label``, ``rostopic``)."""
+    return schema()["properties"]["sessions"]["additionalProperties"]["properties"][key]["default"]
+
+
 def stage_settings(config: dict, session_id: str, stage: str) -> dict:
     """The slice of a resolved config that ``stage`` reads for one session (JSON-serialisable).
 

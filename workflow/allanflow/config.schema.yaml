@@ -97,8 +97,8 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      inflate_noise: {type: number, minimum: 1, description: "factor on the white-noise densities of the exports"}
-      inflate_walk: {type: number, minimum: 1, description: "factor on the random walks of the exports"}
+      inflate_noise: {type: number, minimum: 1, default: 1.0, description: "factor on the white-noise densities of the exports"}
+      inflate_walk: {type: number, minimum: 1, default: 1.0, description: "factor on the random walks of the exports"}
   allan:
     type: object
     default: {}

@@ -31,7 +31,6 @@ from pathlib import Path
 from allanflow.contracts import Noise
 from allanflow.domain import kind_of
 
-DEFAULT_ROSTOPIC = "/imu0"
 GYRO_PLACEHOLDER = {"N": 0.1, "K": 0.01}  # rad/s/sqrt(Hz), rad/s^2/sqrt(Hz): far above any MEMS gyro
 FILES = ("kalibr_imu.yaml", "openvins_imu.yaml", "vins_imu.yaml", "orbslam3_imu.yaml", "discrete_noise.json")
 
@@ -90,9 +89,14 @@ class EstimatorTerms:
 def estimator_terms(
     noise: Noise, rate_hz: float, export: dict | None = None, rostopic: str | None = None
 ) -> EstimatorTerms:
-    """The conservative densities of a fitted session, inflated by ``export`` (inflate_noise, inflate_walk)."""
-    export = export or {}
-    inflate = {"N": float(export.get("inflate_noise", 1.0)), "K": float(export.get("inflate_walk", 1.0))}
+    """The conservative densities of a fitted session, inflated by ``export`` (the resolved config's
+    section: inflate_noise, inflate_walk), for the topic ``rostopic``; None: the schema's defaults, as for
+    a config that sets neither."""
+    from allanflow import config
+
+    export = export if export is not None else config.section_defaults("export")
+    rostopic = rostopic if rostopic is not None else config.session_default("rostopic")
+    inflate = {"N": float(export["inflate_noise"]), "K": float(export["inflate_walk"])}
     values, notes = {}, {}
     for p in kalibr_parameters(noise):
         if p["value"] is None:
@@ -107,7 +111,7 @@ def estimator_terms(
     return EstimatorTerms(
         values["accelerometer_noise_density"], values["accelerometer_random_walk"],
         values["gyroscope_noise_density"], values["gyroscope_random_walk"], float(rate_hz),
-        rostopic or DEFAULT_ROSTOPIC, inflate["N"], inflate["K"], notes,
+        rostopic, inflate["N"], inflate["K"], notes,
     )  # fmt: skip
 
 
@@ -222,7 +226,7 @@ def run(noise_path: str, qc_path: str, settings: dict, out_dir: str) -> list[Pat
             path.write_text(f"# no IMU noise parameters: session {settings['session']} failed{where}: {comment}\n")
         write_json(paths[-1], {"session": settings["session"], "status": "fail", "reason": reason})
         return paths
-    terms = estimator_terms(noise, qc.rate_hz, settings.get("export"), settings.get("rostopic"))
+    terms = estimator_terms(noise, qc.rate_hz, settings["export"], settings["rostopic"])
     gravity = float(settings["sensor"].get("gravity", STANDARD_GRAVITY))
     texts = (kalibr_yaml(noise, terms), openvins_yaml(noise, terms), vins_yaml(noise, terms, gravity),
              orbslam3_yaml(noise, terms))  # fmt: skip
