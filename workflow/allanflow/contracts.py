@@ -89,8 +89,13 @@ def _hints(cls: type) -> dict[str, Any]:
     return _HINTS[cls]
 
 
-def _names(cls: type) -> set[str]:
-    return {f.name for f in dataclasses.fields(cls)}
+_NAMES: dict[type, frozenset[str]] = {}
+
+
+def _names(cls: type) -> frozenset[str]:
+    if cls not in _NAMES:
+        _NAMES[cls] = frozenset(f.name for f in dataclasses.fields(cls))
+    return _NAMES[cls]
 
 
 def _is_contract(hint) -> bool:
@@ -208,10 +213,36 @@ def _schema_of(hint, defs: dict) -> dict:
     return {"type": simple[hint]}
 
 
+def contract(cls):
+    """A contract class: a dataclass whose fields are set once (frozen) and compare by value. Only its
+    ``__init__`` is generated; equality, repr and frozenness come from :class:`Contract`, which keeps
+    importing this module cheap (a frozen dataclass generates four more functions per class)."""
+    return dataclass(repr=False, eq=False)(cls)
+
+
 class Contract:
     """Base of the contracts: frozen dataclasses whose annotations are their JSON form's types."""
 
     FILE: ClassVar[str] = ""  # the file (or metadata) it describes, for the schema's title
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in self.__dict__ or name not in _names(type(self)):
+            raise dataclasses.FrozenInstanceError(f"cannot assign to field {name!r}")
+        object.__setattr__(self, name, value)
+
+    def __delattr__(self, name: str) -> None:
+        raise dataclasses.FrozenInstanceError(f"cannot delete field {name!r}")
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(getattr(self, name) == getattr(other, name) for name in _names(type(self)))
+
+    __hash__ = None  # type: ignore[assignment] - the fields hold dicts
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{f.name}={getattr(self, f.name)!r}" for f in dataclasses.fields(self))
+        return f"{type(self).__name__}({shown})"
 
     def to_json(self) -> dict:
         """The JSON form (plain dicts and lists), as written to the file."""
@@ -225,47 +256,40 @@ class Contract:
         return out
 
     @classmethod
-    def from_json(cls, data: dict):
-        """The object of a JSON form; a key the contract does not know, or a missing one, is a ContractError."""
+    def _present(cls, data: Any, where: str):
+        """(field, its JSON value) for each key of ``data``; a non-object, a key the contract does not
+        know or a missing one is a ContractError."""
         if not isinstance(data, dict):
-            raise ContractError(f"{cls.__name__}: expected an object, got {type(data).__name__}")
-        hints = _hints(cls)
+            raise ContractError(f"{where}: expected an object, got {type(data).__name__}")
         unknown = sorted(set(data) - _names(cls))
         if unknown:
-            raise ContractError(f"{cls.__name__}: unknown keys {', '.join(unknown)}")
-        values = {}
+            raise ContractError(f"{where}: unknown keys {', '.join(unknown)}")
         for f in dataclasses.fields(cls):
-            if f.name not in data:
-                if f.metadata.get("omit") or f.default is not dataclasses.MISSING:
-                    continue
-                raise ContractError(f"{cls.__name__}: missing key {f.name!r}")
-            value = data[f.name]
-            if f.metadata.get("omit") == EMPTY_NONE and value == {}:
-                value = None
-            values[f.name] = _decode(value, hints[f.name])
+            if f.name in data:
+                yield f, data[f.name]
+            elif f.metadata.get("omit") != OMIT_NONE:
+                raise ContractError(f"{where}: missing key {f.name!r}")
+
+    @classmethod
+    def from_json(cls, data: dict):
+        """The object of a JSON form (its keys are not checked against their types: :meth:`check_json`)."""
+        hints = _hints(cls)
+        values = {}
+        for f, value in cls._present(data, cls.__name__):
+            empty = f.metadata.get("omit") == EMPTY_NONE and value == {}
+            values[f.name] = None if empty else _decode(value, hints[f.name])
         return cls(**values)
 
     @classmethod
     def check_json(cls, data: Any, where: str = "") -> None:
         """Raise ContractError unless ``data`` is a valid JSON form (what :meth:`json_schema` says)."""
         where = where or cls.__name__
-        if not isinstance(data, dict):
-            raise ContractError(f"{where}: expected an object, got {type(data).__name__}")
         hints = _hints(cls)
-        unknown = sorted(set(data) - _names(cls))
-        if unknown:
-            raise ContractError(f"{where}: unknown keys {', '.join(unknown)}")
-        for f in dataclasses.fields(cls):
+        for f, value in cls._present(data, where):
             omit = f.metadata.get("omit")
-            if f.name not in data:
-                if omit == OMIT_NONE:
-                    continue
-                raise ContractError(f"{where}: missing key {f.name!r}")
-            value = data[f.name]
             if omit == EMPTY_NONE and value == {}:
                 continue
-            hint = _without_none(hints[f.name]) if omit == OMIT_NONE else hints[f.name]
-            _check(value, hint, f"{where}.{f.name}")
+            _check(value, _without_none(hints[f.name]) if omit else hints[f.name], f"{where}.{f.name}")
 
     @classmethod
     def object_schema(cls, defs: dict) -> dict:
@@ -324,7 +348,7 @@ def schema_file(cls: type[Contract]) -> str:
 # --- the contracts --------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@contract
 class Check(Contract):
     """One check's verdict: its name (``name`` or ``name:axis``), status, value and a one-line detail."""
 
@@ -338,7 +362,7 @@ class Check(Contract):
         return cls(name, "fail", None, reason)
 
 
-@dataclass(frozen=True)
+@contract
 class Segment(Contract):
     """A contiguous stretch of the record: rows [start, stop), its first and last time (s), its length."""
 
@@ -350,7 +374,7 @@ class Segment(Contract):
     accel_mean: tuple[float, ...] | None = optional()  # m/s^2 per accelerometer axis (still stretches)
 
 
-@dataclass(frozen=True)
+@contract
 class Cut(Contract):
     """A stretch left out of the analysis (a reorientation, motion), from t_start_s to t_stop_s (s)."""
 
@@ -359,7 +383,7 @@ class Cut(Contract):
     reason: str
 
 
-@dataclass(frozen=True)
+@contract
 class SettlingModel(Contract):
     """The fitted settling c + d t + a exp(-t / tau_s) of a channel's block means (its unit; t in s)."""
 
@@ -369,7 +393,7 @@ class SettlingModel(Contract):
     tau_s: float
 
 
-@dataclass(frozen=True)
+@contract
 class SettlingChannel(Contract):
     """A channel's warm-up evidence: its block means over time, their white-noise sigma, the model, and
     when it settles (s from the segment's start; 0 without a significant settling)."""
@@ -383,7 +407,7 @@ class SettlingChannel(Contract):
     significant: bool | None = optional()
 
 
-@dataclass(frozen=True)
+@contract
 class WarmupEvidence(Contract):
     """Why the warm-up cut is where it is: per channel its settling, and the latest over the channels (s)."""
 
@@ -392,7 +416,7 @@ class WarmupEvidence(Contract):
     settle_s: float
 
 
-@dataclass(frozen=True)
+@contract
 class TrimInfo(Contract):
     """What the trim did: the segment kept, the still stretches and cuts, the warm-up cut and its evidence,
     the kept length (s) and the kept stretch's temperature (span, ramp, bias coefficients)."""
@@ -412,7 +436,7 @@ class TrimInfo(Contract):
     temperature: dict | None = optional()
 
 
-@dataclass(frozen=True)
+@contract
 class Checks(Contract):
     """checks.json: the checks stage's verdicts on an ingested record, its segments and nominal interval (s)."""
 
@@ -438,7 +462,7 @@ class Checks(Contract):
                    reason=reason)  # fmt: skip
 
 
-@dataclass(frozen=True)
+@contract
 class QC(Contract):
     """qc.json: the session's verdict up to the trim (status, reasons of a failure, every check), its rate
     (Hz), the samples kept, the warm-up cut (s) and what the trim did."""
@@ -468,7 +492,7 @@ class QC(Contract):
         return next((c for c in self.checks if c.name == name), None)
 
 
-@dataclass(frozen=True)
+@contract
 class TrimmedMeta(Contract):
     """Metadata of trimmed.parquet: the trim's status, the rate (Hz) and the warm-up cut (s)."""
 
@@ -485,7 +509,7 @@ class TrimmedMeta(Contract):
         return cls("fail", None, None, stage, reason)
 
 
-@dataclass(frozen=True)
+@contract
 class AllanMeta(Contract):
     """Metadata of allan.parquet (and allan_<kind>.parquet): the kind, the tau grid asked for and made
     (averaging factors m), the rate (Hz) and the confidence of the bounds; a failure's stage and reason."""
@@ -507,7 +531,7 @@ class AllanMeta(Contract):
         return cls(session, known.pop("kind", "overlapping"), "fail", stage=stage, reason=reason, **known)
 
 
-@dataclass(frozen=True)
+@contract
 class Term(Contract):
     """A fitted noise term in SI (unit given): value and its interval; identifiable False means only the
     upper bound ``hi`` is supported by the record (``lo`` is then 0)."""
@@ -520,7 +544,7 @@ class Term(Contract):
     flag: str | None = optional()  # a stage's judgement that the value is outside the model
 
 
-@dataclass(frozen=True)
+@contract
 class Noise(Contract):
     """noise.json: the IEEE fit's five terms per axis with their intervals, the other methods, the fit's
     quality and warnings, the temperature coefficients; a failure's stage and reason."""
@@ -547,7 +571,7 @@ class Noise(Contract):
         return cls(session, sensor, confidence, "ieee", "fail", {}, stage=stage, reason=reason)
 
 
-@dataclass(frozen=True)
+@contract
 class IngestFailure(Contract):
     """Metadata of the empty samples.parquet of a session whose file ingest could not read."""
 
