@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from allanflow.contracts import Noise
 from allanflow.headline import axis_headlines
 from browser import Browser, chromium_path
 
@@ -57,11 +58,11 @@ def test_first_screen_of_a_session_page_holds_the_answer(browser, results, built
     for session in ("m1", "b1"):
         visit = browser.visit(results / session / "report.html", width=1280, height=800)
         qc = json.loads((results / session / "qc.json").read_text())
-        noise = json.loads((results / session / "noise.json").read_text())
+        noise = Noise.read(results / session / "noise.json")
         first = visit.first_screen
         assert qc["status"] in first.splitlines()
         rows = axis_headlines(noise, {})
-        assert {r["axis"] for r in rows} == set(noise["axes"]) and len(rows) >= 3
+        assert {r["axis"] for r in rows} == set(noise.axes) and len(rows) >= 3
         for row in rows:
             for cell in row["cells"]:
                 if cell["term"] in ("N", "B"):
