@@ -120,7 +120,7 @@ def test_turn_at_a_window_border_is_a_reorientation_without_motion():
     checks = run_checks(samples, meta_for(samples), SENSOR, Policy.defaults())
     from allanflow.trim import plan_trim
 
-    _, info = plan_trim(samples, checks, 0)
+    _, info = plan_trim(samples, checks, 0, 0.5)
     assert len(info["stretches"]) == 2 and "reorientation by 90.0 deg" in info["cuts"][0]["reason"]
 
 
