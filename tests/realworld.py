@@ -8,6 +8,7 @@ import numpy as np
 import polars as pl
 from allanflow.allan import axis_table
 from allanflow.checks import Policy, run_checks
+from allanflow.config import section_defaults
 from allanflow.fit import fit_session
 from allanflow.simulate import NoiseTerms, noise_series
 from allanflow.trim import _trim_checks, plan_trim, trim
@@ -44,12 +45,12 @@ def meta_for(samples: pl.DataFrame, clock: str = "log timestamps") -> dict:
 
 def pipeline(samples: pl.DataFrame, sensor: dict, qc: dict | None = None, warmup="auto", fit: bool = True) -> dict:
     """checks -> trim -> Allan (10 per decade) -> fit (when ``fit``), in memory; returns every stage's result."""
-    qc = qc or {}
-    checks = run_checks(samples, meta_for(samples), sensor, Policy.defaults(**(qc or {})))
+    qc = section_defaults("qc") | (qc or {})  # the resolved qc section, as the workflow gives it
+    checks = run_checks(samples, meta_for(samples), sensor, Policy.from_config(qc))
     out = {"checks": checks, "by_name": {c["name"]: c for c in checks["checks"]}}
     if checks["status"] == "fail":
         return out
-    kept, info = trim(samples, checks, warmup)
+    kept, info = trim(samples, checks, warmup, qc["max_warmup_share"])
     out["trim"], out["kept"] = info, kept
     from allanflow.checks import check
 
