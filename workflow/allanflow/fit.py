@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import polars as pl
 
-from allanflow.simulate import TERMS
+from allanflow.domain import TERMS, is_accel, kind_of
 
 BIAS_FACTOR = 2 * math.log(2) / math.pi  # plateau of flicker noise in the Allan variance
 CONFIDENCE = 0.95
@@ -425,7 +425,7 @@ def term_adev(tau: np.ndarray, term: str, value: float) -> np.ndarray:
 
 
 def term_units(axis: str) -> dict[str, str]:
-    return ACCEL_UNITS if axis.startswith("a") else GYRO_UNITS
+    return ACCEL_UNITS if is_accel(axis) else GYRO_UNITS
 
 
 def fit_session(table: pl.DataFrame, seed: int = 0, filter_tau_s: dict[str, float] | None = None) -> dict:
@@ -462,31 +462,35 @@ def run(allan_path: str, qc_path: str, settings: dict, noise_out: str) -> dict:
     files come from it, see exports.py)."""
     import numba
 
-    from allanflow.io import read_json, read_table, write_json
+    from allanflow.contracts import QC, AllanMeta, Noise
+    from allanflow.io import read_table
 
     numba.set_num_threads(1)  # the bootstrap's records are short: threads would only contend with other jobs
-    table, meta = read_table(allan_path)
-    qc = read_json(qc_path)
-    if meta.get("status") != "ok" or table.height == 0:
-        reason = meta.get("reason") or "no Allan deviation to fit"
-        return write_failed(settings, reason, noise_out, stage=meta.get("stage", "allan"))
+    table, raw_meta = read_table(allan_path)
+    meta = AllanMeta.from_json(raw_meta)
+    qc = QC.read(qc_path)
+    if meta.status != "pass" or table.height == 0:
+        reason = meta.reason or "no Allan deviation to fit"
+        return write_failed(settings, reason, noise_out, stage=meta.stage or "allan")
     flat = constant_axes(table)
     if len(flat) == table["axis"].n_unique():
         reason = "the Allan deviation is zero on every axis (constant output: a stuck or disconnected sensor?)"
         return write_failed(settings, reason, noise_out, stage="fit")
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
-             "method": "ieee", "status": "ok", "axes": {}}  # fmt: skip
+             "method": "ieee", "status": "pass", "axes": {}}  # fmt: skip
     noise |= fit_session(table.filter(~pl.col("axis").is_in(flat)), seed=int(settings["fit"]["seed"]),
-                         filter_tau_s=qc.get("filter_time_constant_s") or {})  # fmt: skip
+                         filter_tau_s=qc.filter_time_constant_s)  # fmt: skip
     if flat:
         noise["excluded_axes"] = {axis: "zero Allan deviation at some tau (constant output)" for axis in flat}
     wanted = settings["fit"]["methods"]
     noise["methods"] = {name: values for name, values in noise["methods"].items() if name in wanted}
     noise["warnings"] = fit_warnings(noise["fit_quality"])
+    temperature = (qc.trim.temperature if qc.trim else None) or {}
     noise["temperature"] = {axis: {k: c[k] for k in ("value", "lo", "hi", "unit")}
-                            for axis, c in ((qc.get("trim") or {}).get("temperature") or {}).get("coefficients", {}).items()}  # fmt: skip
-    write_json(noise_out, noise)
-    return noise
+                            for axis, c in temperature.get("coefficients", {}).items()}  # fmt: skip
+    written = Noise.from_json(noise)
+    written.write(noise_out)
+    return written
 
 
 def fit_warnings(quality: dict) -> list[str]:
@@ -506,14 +510,12 @@ def constant_axes(table: pl.DataFrame) -> list[str]:
     return sorted(table.filter(pl.col("adev") <= 0)["axis"].unique().to_list())
 
 
-def write_failed(settings: dict, reason: str, noise_out: str, stage: str = "fit") -> dict:
+def write_failed(settings: dict, reason: str, noise_out: str, stage: str = "fit"):
     """noise.json of a failed session, saying why and in which stage it failed."""
-    from allanflow.io import write_json
+    from allanflow.contracts import Noise
 
-    reason = " ".join(reason.split())  # one line: the export files carry it in a comment
-    noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
-             "method": "ieee", "status": "fail", "stage": stage, "reason": reason, "axes": {}}  # fmt: skip
-    write_json(noise_out, noise)
+    noise = Noise.failed(settings["session"], settings["sensor_id"], reason, stage, CONFIDENCE)
+    noise.write(noise_out)
     return noise
 
 
@@ -680,10 +682,10 @@ def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[st
     (excluded ranges, goodness of fit); see the section comment above."""
     by_kind: dict[str, float] = {}  # one filter per sensor kind: its axes keep one tau set, one bootstrap
     for axis, value in filter_tau_s.items():
-        by_kind[axis[0]] = max(by_kind.get(axis[0], 0.0), value or 0.0)
+        by_kind[kind_of(axis)] = max(by_kind.get(kind_of(axis), 0.0), value or 0.0)
     quality: dict[str, dict] = {}
     for axis, r in list(rows.items()):
-        keep, excluded = filter_exclusion(r, by_kind.get(axis[0], 0.0))
+        keep, excluded = filter_exclusion(r, by_kind.get(kind_of(axis), 0.0))
         rows[axis] = r.filter(pl.Series(keep)) if excluded else r
         quality[axis] = {"excluded": excluded}
     fits = {axis: point_fit(r) for axis, r in rows.items()}

@@ -14,14 +14,16 @@ import math
 import numpy as np
 from scipy import special
 
-DEFAULTS = {"temp_span_warn_c": 2.0, "temp_span_fail_c": 40.0, "temp_ramp_warn_c_per_h": 1.0}
+from allanflow.domain import kind_of
+
+LIMITS = ("temp_span_warn_c", "temp_span_fail_c", "temp_ramp_warn_c_per_h")  # qc keys (defaults: the schema)
 MIN_BLOCKS = 10
 TARGET_BLOCKS = 200
 MIN_BLOCK_S = 10.0
 RAMP_WINDOW_SHARE = 0.1  # the ramp is the steepest slope over a tenth of the stretch (at least 10 min)
 MIN_SPAN_C = 0.2  # block means spanning less than this say nothing about a coefficient
 JACKKNIFE_GROUPS = 10
-UNITS = {"a": "m/s^2/degC", "g": "rad/s/degC"}
+UNITS = {"accel": "m/s^2/degC", "gyro": "rad/s/degC"}
 
 
 def blocks(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -61,8 +63,9 @@ def summary(t: np.ndarray, temp: np.ndarray) -> dict:
 
 
 def temperature_check(info: dict, qc: dict, check) -> dict:
-    """Warn or fail by the span and the steepest ramp inside the analysed stretch (thresholds in ``qc``)."""
-    limits = {k: float(qc.get(k, v)) for k, v in DEFAULTS.items()}
+    """Warn or fail by the span and the steepest ramp inside the analysed stretch (thresholds in the
+    resolved ``qc`` section)."""
+    limits = {k: float(qc[k]) for k in LIMITS}
     span, ramp = info["span_c"], info["ramp_c_per_h"]
     status = "pass"
     if span > limits["temp_span_warn_c"] or ramp > limits["temp_ramp_warn_c_per_h"]:
@@ -126,7 +129,7 @@ def coefficients(t: np.ndarray, temp: np.ndarray, columns: dict) -> tuple[dict[s
         block_means[axis] = means.tolist()
         c = bias_coefficient(temp_means, means)
         if c is not None:
-            out[axis] = {**c, "unit": UNITS[axis[0]]}
+            out[axis] = {**c, "unit": UNITS[kind_of(axis)]}
     return out, block_means
 
 
