@@ -126,6 +126,15 @@ def test_reset_restarts_clock_and_is_recorded(tmp_path):
     assert result.meta["discontinuities"]["resets"] == [{"line": 13}]
 
 
+def test_a_reset_is_known_by_its_verdict_not_by_the_wording_of_its_reason(tmp_path, monkeypatch):
+    monkeypatch.setattr("allanflow.tables.HEADER_REPEAT", "the header again: the device restarted")
+    lines = [HEADER, *mpu_rows(10, 0), HEADER, *mpu_rows(10, 0), "# header repeated mid-file (device reset?)"]
+    result = ingest(write(tmp_path, "r.log", "\n".join(lines) + "\n"), MPU)
+    assert result.meta["discontinuities"]["resets"] == [{"line": 13}]
+    assert [r[1] for r in result.rejects][0] == "the header again: the device restarted"
+    assert np.all(np.diff(result.samples["t"].to_numpy()) > 0)
+
+
 BEE_ZH = """设备型号: A302EX
 节点编号: 7
 采样频率: 100 Hz
@@ -326,6 +335,7 @@ def test_fast_path_agrees_with_line_by_line(body):
     assert fast.lines.tolist() == slow.lines.tolist()
     assert [(r[0], r[1]) for r in fast.rejects] == [(r[0], r[1]) for r in slow.rejects]
     assert fast.recognised == slow.recognised
+    assert fast.resets == slow.resets
     for q in slow.cols:
         assert np.array_equal(fast.cols[q], slow.cols[q])
 

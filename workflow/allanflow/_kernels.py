@@ -1,4 +1,4 @@
-"""Numba kernels: the Allan-family sums, and the time-base unwrap of ingest.
+"""Numba kernels: the Allan-family sums (the ingest kernel is in _ingest_kernels.py).
 
 The Allan kernels take the phase series ``x`` (seconds of integrated rate, i.e. ``x[k] = tau0 * sum(y[:k])``)
 and a vector of averaging factors ``ms``; they return the raw sums of squared differences, one per m.
@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
-
-from allanflow.tables import FLAG_BACKWARDS, FLAG_REPEAT, FLAG_RESET, FLAG_WRAP, WRAP_BITS
 
 # Work is split in blocks of this many phase points: small enough that the block's leading stream stays
 # in the L2 cache while every averaging factor walks over it, large enough to amortise the loop set-up.
@@ -209,49 +207,3 @@ def mean_free_phase(y, tau0):
     """The mean-free phase of rate data y (see integrate_mean_free), in two parallel passes."""
     mean = float(np.sum(_partial_sums(y, 0.0))) / y.size
     return integrate_mean_free(y, tau0, mean, _partial_sums(y, mean))
-
-
-@njit(cache=True)
-def unwrap_counts(counts, nominal, reset_after, offset, last, origin, started):  # pragma: no cover - compiled
-    """Continuous counts and a flag per sample (kept, backwards, repeat, wrap, reset); see tables.TimeBase.
-
-    ``offset, last, origin, started`` carry the state of the previous chunk and are returned updated.
-    """
-    n = counts.size
-    out = np.empty(n)
-    flags = np.zeros(n, dtype=np.int64)
-    bits = np.zeros(n, dtype=np.int64)
-    r = 0
-    for i in range(n):
-        if not started:
-            origin = counts[i]
-            last = counts[i]
-            out[i] = 0.0
-            started = True
-            continue
-        while r < reset_after.size and reset_after[r] < i - 1:
-            r += 1
-        d = counts[i] - last
-        if r < reset_after.size and reset_after[r] == i - 1:
-            offset += (last - counts[i]) + nominal
-            flags[i] = FLAG_RESET
-        elif d < 0:
-            wrapped = 0
-            for b in WRAP_BITS:
-                if 0 < d + 2.0**b <= 10 * nominal:
-                    wrapped = b
-                    break
-            if wrapped == 0:
-                flags[i] = FLAG_BACKWARDS
-                out[i] = np.nan
-                continue
-            offset += 2.0**wrapped
-            flags[i] = FLAG_WRAP
-            bits[i] = wrapped
-        elif d == 0:
-            flags[i] = FLAG_REPEAT
-            out[i] = np.nan
-            continue
-        last = counts[i]
-        out[i] = counts[i] + offset - origin
-    return out, flags, bits, offset, last, origin, started

@@ -15,6 +15,7 @@ import numpy as np
 
 from allanflow import ACCEL_AXES, AXES
 from allanflow.errors import InputError
+from allanflow.timing import ROBUST_POINTS, robust_subsample
 from allanflow.units import STANDARD_GRAVITY
 
 MIN_MOTION_WINDOWS = 5  # fewer one-minute windows than this: no motion check
@@ -186,16 +187,6 @@ def distinct_values(y: np.ndarray) -> np.ndarray:
     for lo in range(STAT_CHUNK, y.size, STAT_CHUNK):
         levels = np.union1d(levels, np.unique(y[lo : lo + STAT_CHUNK]))
     return levels
-
-
-ROBUST_POINTS = 1 << 22  # medians of longer series are taken on an evenly strided subsample
-
-
-def robust_subsample(values: np.ndarray) -> np.ndarray:
-    """``values``, or every k-th of them when there are more than ROBUST_POINTS: a median or MAD of
-    4 million points is as precise as it needs to be, and a day at 1 kHz has 86 million."""
-    step = -(-values.size // ROBUST_POINTS)
-    return values if step <= 1 else values[::step]
 
 
 def full_scale(axis: str, sensor: dict) -> float | None:

@@ -31,11 +31,11 @@ from allanflow.tables import (
     LineStore,
     MidnightUnwrap,
     Rejects,
-    TimeBase,
     iter_chunks,
     parse_table,
     reject_text,
 )
+from allanflow.timebase import TimeBase, weighted_median
 from allanflow.timing import BurstRetimer
 from allanflow.units import (
     MPU6050_ACCEL_LSB_PER_G,
@@ -515,7 +515,7 @@ class _Assembler:
                 f"{self.bursts.n_retimed} lines arrived in bursts sharing host timestamps; each is a sample, "
                 f"spaced by the mean rate of the bursts ({self.bursts.rate_hz:.6g} Hz)"
             )
-        rate_ts = 1.0 / _weighted_median(self.steps) if self.steps else None
+        rate_ts = 1.0 / weighted_median(self.steps) if self.steps else None
         return (
             self.meta
             | {
@@ -528,17 +528,6 @@ class _Assembler:
             }
             | {k: v for k, v in counts.items() if k != "n_data_lines"}
         )
-
-
-def _weighted_median(values: list[tuple[float, int]]) -> float:
-    """Median of per-chunk medians weighted by their counts (the exact median for one chunk)."""
-    order = sorted(values)
-    half, total = sum(c for _, c in order) / 2.0, 0
-    for value, count in order:
-        total += count
-        if total >= half:
-            return value
-    return order[-1][0]
 
 
 def infer_accel_unit(means: tuple[float, ...]) -> tuple[str, float]:

@@ -376,8 +376,13 @@ class Parsed:
     resets: list[int]
 
 
+DUPLICATE = "duplicate of the previous line"
+HEADER_REPEAT = "header repeated mid-file (device reset?)"
+
+
 def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]):
-    """One line: ("sample", values, stripped) | ("recognised",) | ("reject", reason, text)."""
+    """One line: ("sample", values, stripped) | ("recognised",) | ("reject", reason, text) | ("reset",
+    reason, text), the last a reject that also marks a device reset (the header printed again)."""
     if text is None:
         return ("reject", "undecodable bytes (baud mismatch or reset?)", printable(raw))
     stripped = text.strip()
@@ -395,7 +400,7 @@ def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]
             return ("reject", "invalid host timestamp", printable(text))
         stripped = stripped[stamp.end() :].strip()
     if layout.header is not None and stripped == layout.header:
-        return ("reject", "header repeated mid-file (device reset?)", printable(text))
+        return ("reset", HEADER_REPEAT, printable(text))
     if stripped.startswith("#"):
         return ("reject", "comment or debug message inside data", printable(text))
     if layout.prefix and not stripped.startswith(layout.prefix):
@@ -424,10 +429,6 @@ def _time_value(token: str, layout: Layout) -> float:
     return float(token) - layout.time_origin
 
 
-DUPLICATE = "duplicate of the previous line"
-HEADER_REPEAT = "header repeated mid-file (device reset?)"
-
-
 def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout) -> Parsed:
     """The per-line classifier over the given 0-based line indices."""
     quantities = layout.quantities
@@ -445,9 +446,9 @@ def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout) -> P
         verdict = ("reject", long_reason) if long_reason else classify(store.decode(raw), raw, layout, index)
         if verdict[0] == "recognised":
             recognised += 1
-        elif verdict[0] == "reject":
+        elif verdict[0] in ("reject", "reset"):
             rejects.add(i + 1, verdict[1])
-            if verdict[1] == HEADER_REPEAT:
+            if verdict[0] == "reset":
                 resets.append(i + 1)
         elif verdict[2] == last and layout.time_unit_s is not None:
             # with a timestamp in the line an exact repeat is a logger duplicate; without one it may be
@@ -542,84 +543,3 @@ def _duplicates(store: LineStore, frame: pl.DataFrame, ok: np.ndarray, first: in
         k for k in candidates if store.raw(int(rows[k]) + first).strip() == store.raw(int(rows[k - 1]) + first).strip()
     ]
     return rows[np.asarray(same, dtype=np.int64)] if same else np.zeros(0, dtype=np.int64)
-
-
-# --- time base ------------------------------------------------------------------------------------
-
-WRAP_BITS = np.array([8, 16, 32], dtype=np.int64)
-FLAG_KEPT, FLAG_BACKWARDS, FLAG_REPEAT, FLAG_WRAP, FLAG_RESET = 0, 1, 2, 3, 4
-
-
-class TimeBase:
-    """Seconds from the first sample, fed chunk by chunk, and a keep-mask of samples with usable time.
-
-    Counter wrap-around (8/16/32-bit millis()/micros()) is unwrapped; a sample whose time goes backwards
-    (not a wrap) or repeats is dropped; a reset restarts the count, is bridged by one nominal interval
-    and recorded. Without a time column the config's ``rate_hz`` sets the time. The nominal interval is
-    the median positive step of the first chunk (the whole file when it fits one chunk).
-    """
-
-    def __init__(self, time_unit_s: float | None, rate_hz: float | None) -> None:
-        self.time_unit_s, self.rate_hz = time_unit_s, rate_hz
-        self.n_seen = 0
-        self.nominal: float | None = None
-        self.reset_pending = False
-        self._state = (0.0, 0.0, 0.0, False)  # offset, last, origin, started
-
-    @property
-    def clock(self) -> str:
-        return "config rate_hz" if self.time_unit_s is None else "log timestamps"
-
-    def feed(self, raw_t: np.ndarray | None, n: int, reset_after: list[int]) -> tuple[np.ndarray, np.ndarray, dict]:
-        """Times (s) and keep-mask of the next ``n`` samples, and their events as chunk-local indices.
-
-        ``reset_after``: indices after which the device reset (-1: before this chunk's first sample).
-        """
-        events: dict = {"wraps": [], "backwards": [], "repeats": [], "resets": []}
-        if raw_t is None:
-            if not self.rate_hz:
-                raise IngestError("no time column and no rate_hz in the sensor config")
-            t = (self.n_seen + np.arange(n)) / self.rate_hz
-            self.n_seen += n
-            return t, np.ones(n, dtype=bool), events
-        counts = np.asarray(raw_t, dtype=np.float64)
-        steps = self._steps(counts)
-        if self.nominal is None:
-            positive = steps[steps > 0]
-            if steps.size:
-                self.nominal = float(np.median(positive)) if positive.size else 1.0
-        after = set(reset_after) | ({-1} if self.reset_pending else set())
-        self.reset_pending = n - 1 in after  # after this chunk's last sample: applies to the next one's first
-        resets = np.asarray(sorted(after), dtype=np.int64)
-        unwrapped, flags, bits = self._unwrap(counts, steps, resets)
-        self.n_seen += n
-        events["wraps"] = [(int(i), int(bits[i])) for i in np.flatnonzero(flags == FLAG_WRAP)]
-        events["backwards"] = np.flatnonzero(flags == FLAG_BACKWARDS).tolist()
-        events["repeats"] = np.flatnonzero(flags == FLAG_REPEAT).tolist()
-        events["resets"] = np.flatnonzero(flags == FLAG_RESET).tolist()
-        keep = (flags != FLAG_BACKWARDS) & (flags != FLAG_REPEAT)
-        return unwrapped * self.time_unit_s, keep, events
-
-    def _steps(self, counts: np.ndarray) -> np.ndarray:
-        """Steps between consecutive counts, the first from the previous chunk's last count."""
-        _, last, _, started = self._state
-        return np.diff(np.concatenate([[last], counts]) if started else counts)
-
-    def _unwrap(self, counts: np.ndarray, steps: np.ndarray, resets: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Continuous counts, a flag and the wrap bits per sample; updates the carried state."""
-        offset, _, origin, started = self._state
-        if counts.size and resets.size == 0 and np.all(steps > 0):
-            # a clean chunk (every step forward, no reset): no compiled loop, nor its start-up, needed
-            origin = origin if started else float(counts[0])
-            self._state = (offset, float(counts[-1]), origin, True)
-            no_events = np.zeros(counts.size, dtype=np.int64)
-            return counts + offset - origin, no_events, no_events
-        from allanflow._kernels import unwrap_counts
-
-        unwrapped, flags, bits, *state = unwrap_counts(counts, self.nominal or 1.0, resets, *self._state)
-        self._state = tuple(state)
-        return unwrapped, flags, bits
-
-    @property
-    def nominal_dt_s(self) -> float | None:
-        return None if self.nominal is None or self.time_unit_s is None else self.nominal * self.time_unit_s

@@ -18,11 +18,19 @@ JITTER_AS_GAP_SHARE = 0.05  # more "gaps" than this share of the intervals: the 
 OFF_NOMINAL_TOLERANCE = 0.01  # an interval more than 1 % from the nominal is off nominal
 
 
+ROBUST_POINTS = 1 << 22  # medians of longer series are taken on an evenly strided subsample
+
+
+def robust_subsample(values: np.ndarray) -> np.ndarray:
+    """``values``, or every k-th of them when there are more than ROBUST_POINTS: a median or MAD of
+    4 million points is as precise as it needs to be, and a day at 1 kHz has 86 million."""
+    step = -(-values.size // ROBUST_POINTS)
+    return values if step <= 1 else values[::step]
+
+
 def clean_intervals(dt: np.ndarray, gap_factor: float) -> tuple[float, np.ndarray, bool]:
     """Mean interval (s) of the clean stretches, the gap mask over ``dt``, and whether the clock jitters
     so much that the gap rule had to widen (see module docstring)."""
-    from allanflow.checks import robust_subsample
-
     positive = robust_subsample(dt)
     positive = positive[positive > 0]
     if positive.size == 0:
@@ -42,8 +50,6 @@ def clean_intervals(dt: np.ndarray, gap_factor: float) -> tuple[float, np.ndarra
 def jitter_figures(dt: np.ndarray, regular: np.ndarray, nominal: float) -> tuple[float, float]:
     """Standard deviation (s) of the regular intervals and the share of them off the nominal by more than
     OFF_NOMINAL_TOLERANCE."""
-    from allanflow.checks import robust_subsample
-
     sample = robust_subsample(dt)[robust_subsample(regular)]
     if sample.size == 0:
         return 0.0, 0.0
