@@ -31,11 +31,12 @@ from allanflow.tables import (
     LineStore,
     MidnightUnwrap,
     Rejects,
-    iter_chunks,
     parse_table,
+    read_ahead,
+    read_pieces,
     reject_text,
 )
-from allanflow.timebase import TimeBase, weighted_median
+from allanflow.timebase import TimeBase, median, weighted_median
 from allanflow.timing import BurstRetimer
 from allanflow.units import (
     MPU6050_ACCEL_LSB_PER_G,
@@ -304,14 +305,14 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
         from allanflow import rosbag
 
         return rosbag.ingest_stream(path, sensor, on_samples, lambda rows: on_rejects(rejects_frame(rows)))
-    chunks = iter_chunks(path, max_line_bytes=limits["max_line_bytes"])
-    data = next(chunks, b"")
+    pieces = read_ahead(read_pieces(path, max_line_bytes=limits["max_line_bytes"]))
+    data, line_ends = next(pieces, (b"", 0))
     if not data or (len(data) < 1 << 20 and not data.strip()):
         raise IngestError(f"{path}: file is empty")
     sample = data[:100_000]
     if sample.count(b"\x00") > 0.3 * len(sample):
         raise IngestError(f"{path}: binary file, expected a text log ({fmt})")
-    store = LineStore(data)
+    store = LineStore(data, line_ends=line_ends)
     encoding = store.choose_encoding(("utf-8", "gb18030") if fmt == "beedata" else ("utf-8", "latin-1"))
     head = [store.text(i) for i in range(len(store.head(2000)))]
     meta: dict = {"format": fmt, "file": str(path), "encoding": encoding}
@@ -335,8 +336,8 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
     assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
     assembler.feed(store, first, recognised)
     del store, data
-    for data in chunks:
-        assembler.feed(LineStore(data, encoding, strip_bom=False), 0, set())
+    for data, line_ends in pieces:
+        assembler.feed(LineStore(data, encoding, strip_bom=False, line_ends=line_ends), 0, set())
     return assembler.finish()
 
 
@@ -482,7 +483,7 @@ class _Assembler:
             t = samples["t"].head(RATE_STEPS + 1).to_numpy()
             steps = np.diff(t if self.t_last is None else np.concatenate([[self.t_last], t]))
             if steps.size:
-                self.steps.append((float(np.median(steps)), steps.size))
+                self.steps.append((median(steps), steps.size))
             self.t_first = float(t[0]) if self.t_first is None else self.t_first
             self.t_last = float(samples["t"][-1])
 

@@ -95,7 +95,9 @@ class TableWriter:
             self.schema = arrow.schema
             self.writer = pq.ParquetWriter(str(self.partial), self.schema, **PARQUET_OPTIONS)
         self._wait()
-        self.pending = self.pool.submit(self.writer.write_table, arrow.cast(self.schema), ROW_GROUP_ROWS)
+        if not arrow.schema.equals(self.schema):  # a cast only where needed: it imports pyarrow.compute
+            arrow = arrow.cast(self.schema)
+        self.pending = self.pool.submit(self.writer.write_table, arrow, ROW_GROUP_ROWS)
 
     def _wait(self) -> None:
         if self.pending is not None:

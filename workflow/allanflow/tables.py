@@ -17,7 +17,9 @@ import stat
 import warnings
 import zlib
 from array import array
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -72,7 +74,16 @@ def open_raw(path: str | Path):
 
 def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None) -> Iterator[bytes]:
     """The file's text in pieces of at most about ``chunk_bytes`` and CHUNK_LINES lines that each end at
-    a line end, so memory stays bounded whatever the file holds.
+    a line end, so memory stays bounded whatever the file holds (see :func:`read_pieces`)."""
+    return (piece for piece, _ in read_pieces(path, chunk_bytes, max_line_bytes))
+
+
+def read_pieces(
+    path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None
+) -> Iterator[tuple[bytes, int | None]]:
+    """The file's text in pieces of at most about ``chunk_bytes`` and CHUNK_LINES lines that each end at
+    a line end, each with its count of LF line ends when it holds no CR (None when it does, as CR and
+    CRLF line ends are only counted once normalised).
 
     A piece ends after an LF, or after a CR that is not followed by LF, so a CRLF pair is never split.
     A line longer than ``max_line_bytes`` is never held: it becomes a TOO_LONG marker line with its
@@ -83,7 +94,8 @@ def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes
     stream = open_raw(path)
     pending = bytearray()
     tail = 0  # bytes of the unfinished line at the end of pending
-    n_lines = 0
+    n_lines = 0  # line ends (LF and CR) read since the last piece: the CHUNK_LINES cap
+    n_lf = 0  # LF in pending (never in its unfinished line: an LF always ends one)
     long_line: list | None = None  # [first bytes, length so far] of a line being skipped
     with stream:
         while block := _read(stream, read_bytes, path):
@@ -101,20 +113,46 @@ def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes
                     continue
                 pending += _too_long_line(long_line[0], long_line[1] + end)
                 long_line, start = None, end
-            view = memoryview(block)[start:]
-            pending += view
-            n_lines += block.count(b"\n", start) + block.count(b"\r", start)
-            last = _last_line_end(view)
-            tail = len(view) - last if last else tail + len(view)
+            pending += memoryview(block)[start:]
+            has_cr = block.find(b"\r", start) >= 0
+            lf = count_byte(block, 10, start)
+            n_lf += lf
+            n_lines += lf + (count_byte(block, 13, start) if has_cr else 0)
+            last = _last_line_end(block, start, has_cr)
+            tail = len(block) - start - last if last else tail + len(block) - start
             if (len(pending) >= chunk_bytes or n_lines >= CHUNK_LINES) and len(pending) > tail:
-                cut = len(pending) - tail
-                yield bytes(pending[:cut])
-                del pending[:cut]
-                n_lines = 0
+                yield _take(pending, len(pending) - tail, n_lf)
+                n_lines = n_lf = 0
         if long_line is not None:
             pending += _too_long_line(long_line[0], long_line[1])
         if pending:
-            yield bytes(pending)
+            yield _take(pending, len(pending), n_lf)
+
+
+def count_byte(data: bytes, value: int, start: int = 0) -> int:
+    """How often the byte ``value`` occurs in ``data[start:]`` (vectorised: several times bytes.count)."""
+    return int(np.count_nonzero(np.frombuffer(data, dtype=np.uint8, offset=start) == value))
+
+
+def _take(pending: bytearray, cut: int, n_lf: int) -> tuple[bytes, int | None]:
+    """The first ``cut`` bytes of ``pending``, removed from it (one copy), and their count of LF (all of
+    ``pending``'s, ``n_lf``) when they hold no CR."""
+    with memoryview(pending) as view, view[:cut] as head:
+        piece = bytes(head)
+    del pending[:cut]
+    return piece, (n_lf if piece.find(b"\r") < 0 else None)
+
+
+def read_ahead(items: Iterator, ahead: int = 1) -> Iterator:
+    """``items`` produced on a thread ``ahead`` of the consumer: reading and counting the next piece of a
+    file overlaps the work on this one (file reads and gunzip release the GIL). An exception raised
+    while producing an item is raised where that item would have come."""
+    done = object()
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        queued = deque(pool.submit(next, items, done) for _ in range(ahead))
+        while (item := queued.popleft().result()) is not done:
+            queued.append(pool.submit(next, items, done))
+            yield item
 
 
 def _read(stream, size: int, path: Path) -> bytes:
@@ -149,12 +187,14 @@ def reject_text(raw: bytes, text: str | None) -> str:
     return printable(text if text is not None else raw)
 
 
-def _last_line_end(data) -> int:
-    """Offset just past the last complete line end of ``data`` (0 when there is none)."""
-    data = bytes(data) if isinstance(data, memoryview) else data
-    lf = data.rfind(b"\n") + 1
-    cr = data.rfind(b"\r", lf, len(data) - 1) + 1  # a lone CR after the last LF, not the final byte
-    return max(lf, cr)
+def _last_line_end(data: bytes, start: int = 0, has_cr: bool = True) -> int:
+    """Offset (from ``start``) just past the last complete line end of ``data[start:]`` (0 when there is
+    none); ``has_cr``: whether that part holds a CR at all."""
+    lf = max(data.rfind(b"\n", start) + 1 - start, 0)
+    if not has_cr:
+        return lf
+    cr = data.rfind(b"\r", start + lf, len(data) - 1) + 1  # a lone CR after the last LF, not the final byte
+    return max(lf, cr - start if cr else 0)
 
 
 class LineStore:
@@ -164,13 +204,17 @@ class LineStore:
     the first HEAD_BYTES is asked for (the fast path of a clean file never asks).
     """
 
-    def __init__(self, data: bytes, encoding: str = "utf-8", strip_bom: bool = True) -> None:
+    def __init__(
+        self, data: bytes, encoding: str = "utf-8", strip_bom: bool = True, line_ends: int | None = None
+    ) -> None:
+        """``line_ends``: the count of LF in ``data`` when the reader knows it (it then holds no CR)."""
         if strip_bom and data.startswith(b"\xef\xbb\xbf"):
             data = data[3:]
-        if b"\r" in data:
-            data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+        if line_ends is None or b"\r" in data:
+            data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n") if b"\r" in data else data
+            line_ends = count_byte(data, 10)
         self.data = data
-        self.n_lines = data.count(b"\n") + (1 if data and not data.endswith(b"\n") else 0)
+        self.n_lines = line_ends + (1 if data and not data.endswith(b"\n") else 0)
         self._starts, self._ends = self._offsets(data[:HEAD_BYTES])
         self._complete = len(data) <= HEAD_BYTES
         self.encoding = encoding

@@ -49,7 +49,7 @@ class TimeBase:
         if self.nominal is None:
             positive = steps[steps > 0]
             if steps.size:
-                self.nominal = float(np.median(positive)) if positive.size else 1.0
+                self.nominal = median(positive) if positive.size else 1.0
         after = set(reset_after) | ({-1} if self.reset_pending else set())
         self.reset_pending = n - 1 in after  # after this chunk's last sample: applies to the next one's first
         resets = np.asarray(sorted(after), dtype=np.int64)
@@ -102,3 +102,13 @@ def weighted_median(values: list[tuple[float, int]]) -> float:
         if total >= half:
             return value
     return order[-1][0]
+
+
+def median(values: np.ndarray) -> float:
+    """``np.median`` of values without NaN, the same number, without its first call's import of
+    numpy.ma (a third of a second of a small file's ingest)."""
+    half = values.size // 2
+    if values.size % 2:
+        return float(np.partition(values, half)[half])
+    part = np.partition(values, [half - 1, half])
+    return float((part[half - 1] + part[half]) / 2.0)
