@@ -424,11 +424,12 @@ DUPLICATE = "duplicate of the previous line"
 HEADER_REPEAT = "header repeated mid-file (device reset?)"
 
 
-def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]):
-    """One line: ("sample", values, stripped) | ("recognised",) | ("reject", reason, text) | ("reset",
-    reason, text), the last a reject that also marks a device reset (the header printed again)."""
+def classify(text: str | None, layout: Layout, index: dict[str, int]):
+    """One line: ("sample", values, stripped) | ("recognised",) | ("reject", reason) | ("reset", reason),
+    the last a reject that also marks a device reset (the header printed again). A reject's text is
+    taken from its chunk when it is written."""
     if text is None:
-        return ("reject", "undecodable bytes (baud mismatch or reset?)", printable(raw))
+        return ("reject", "undecodable bytes (baud mismatch or reset?)")
     stripped = text.strip()
     if not stripped:
         return ("recognised",)
@@ -437,29 +438,29 @@ def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]
     if layout.host_time:
         stamp = HOST_STAMP.match(stripped)
         if stamp is None:
-            return ("reject", "no host timestamp at the start", printable(text))
+            return ("reject", "no host timestamp at the start")
         try:
             host_t = host_seconds(stamp.group("stamp"))
         except ValueError:
-            return ("reject", "invalid host timestamp", printable(text))
+            return ("reject", "invalid host timestamp")
         stripped = stripped[stamp.end() :].strip()
     if layout.header is not None and stripped == layout.header:
-        return ("reset", HEADER_REPEAT, printable(text))
+        return ("reset", HEADER_REPEAT)
     if stripped.startswith("#"):
-        return ("reject", "comment or debug message inside data", printable(text))
+        return ("reject", "comment or debug message inside data")
     if layout.prefix and not stripped.startswith(layout.prefix):
-        return ("reject", f"does not start with {layout.prefix!r}", printable(text))
+        return ("reject", f"does not start with {layout.prefix!r}")
     parts = split_fields(stripped, layout)
     if len(parts) != len(layout.fields):
-        return ("reject", f"{len(parts)} fields, expected {len(layout.fields)}", printable(text))
+        return ("reject", f"{len(parts)} fields, expected {len(layout.fields)}")
     values = {}
     for name, (quantity, _factor) in layout.roles.items():
         token = parts[index[name]]
         if not NUMBER.match(token):
-            return ("reject", f"field {name!r} is not a number: {token[:20]!r}", printable(text))
+            return ("reject", f"field {name!r} is not a number: {token[:20]!r}")
         value = _time_value(token, layout) if quantity == "t" else float(token)
         if not -FLOAT_LIMIT < value < FLOAT_LIMIT:  # 1e400 parses to inf: no sensor prints that
-            return ("reject", f"field {name!r} is out of range", printable(text))
+            return ("reject", f"field {name!r} is out of range")
         values[quantity] = value
     if host_t is not None:
         values["host_t"] = host_t
@@ -487,7 +488,7 @@ def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout) -> P
         i = int(i)
         raw = store.raw(i)
         long_reason = too_long_reason(raw)
-        verdict = ("reject", long_reason) if long_reason else classify(store.decode(raw), raw, layout, index)
+        verdict = ("reject", long_reason) if long_reason else classify(store.decode(raw), layout, index)
         if verdict[0] == "recognised":
             recognised += 1
         elif verdict[0] in ("reject", "reset"):
