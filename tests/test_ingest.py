@@ -391,6 +391,24 @@ def test_stage_streams_row_groups_with_the_metadata(tmp_path, monkeypatch):
     assert not list(tmp_path.glob("*.partial"))
 
 
+@pytest.mark.parametrize("dictionary_rows", [10, 10_000])
+def test_long_records_write_times_and_line_numbers_without_a_dictionary(tmp_path, monkeypatch, dictionary_rows):
+    import pyarrow.parquet as pq
+    from allanflow.ingest import run
+    from allanflow.io import read_table
+
+    path = write(tmp_path, "s.log", "\n".join([HEADER, *mpu_rows(400)]) + "\n")
+    monkeypatch.setattr("allanflow.ingest.DICTIONARY_ROWS", dictionary_rows)
+    run(str(path), {"sensor": MPU, "session": "s"}, str(tmp_path / "s.parquet"), str(tmp_path / "r.csv"))
+    table, _ = read_table(tmp_path / "s.parquet")
+    assert table.equals(ingest(path, MPU).samples)
+    group = pq.ParquetFile(tmp_path / "s.parquet").metadata.row_group(0)
+    encodings = {group.column(i).path_in_schema: group.column(i).encodings for i in range(group.num_columns)}
+    long = dictionary_rows < 400
+    assert ("BYTE_STREAM_SPLIT" in encodings["t"]) is long and ("DELTA_BINARY_PACKED" in encodings["line"]) is long
+    assert "RLE_DICTIONARY" in encodings["ax"] and ("RLE_DICTIONARY" in encodings["t"]) is not long
+
+
 def json_roundtrip(data: dict) -> dict:
     import json
 
@@ -483,3 +501,22 @@ def test_an_over_long_line_is_a_reject_and_a_warning(tmp_path):
     result = ingest(tmp_path / "x.log", {"format": "mpu6050-serial", "accel_range_g": 2})
     assert any(r[1].startswith("line too long") for r in result.rejects)
     assert any("limits.max_line_bytes" in w for w in result.meta["warnings"])
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    data=st.lists(st.sampled_from([b"12,3", b"x", b"\n", b"\r", b"\r\n", b"\x00", b",,"]), max_size=300).map(b"".join),
+    chunk_bytes=st.integers(1, 64),
+    read_bytes=st.integers(1, 16),
+)
+def test_pieces_end_at_line_ends_and_carry_their_exact_line_count(tmp_path, monkeypatch, data, chunk_bytes, read_bytes):
+    from allanflow import tables
+
+    monkeypatch.setattr(tables, "READ_BYTES", read_bytes)
+    path = tmp_path / "p.log"
+    path.write_bytes(data)
+    pieces = list(tables.read_ahead(tables.read_pieces(path, chunk_bytes=chunk_bytes)))
+    assert b"".join(piece for piece, _ in pieces) == data
+    for (piece, lf), (after, _) in zip(pieces, pieces[1:] + [(b"", None)]):
+        assert lf is None if b"\r" in piece else lf == piece.count(b"\n")
+        assert piece.endswith(b"\n") or (piece.endswith(b"\r") and not after.startswith(b"\n")) or not after

@@ -561,12 +561,29 @@ def empty_samples() -> pl.DataFrame:
     )
 
 
+# A float64 or int64 column chunk of more distinct values than this overflows the Parquet writer's 1 MB
+# dictionary page, and the writer falls back to plain pages after hashing that many values.
+DICTIONARY_ROWS = (1 << 20) // 8
+UNIQUE_COLUMNS = {"t": "BYTE_STREAM_SPLIT", "line": "DELTA_BINARY_PACKED"}  # never a repeated value
+
+
+def sample_encodings(first) -> dict:
+    """Writer options of samples.parquet, from its first frame (an Arrow table): ``t`` and ``line`` never
+    repeat a value, so where their row groups overflow the dictionary page they skip the dictionary
+    attempt, in the encodings made for such columns (byte-stream split for the times, delta for the
+    line numbers); smaller records keep the default dictionary, and so their files' bytes."""
+    if first.num_rows <= DICTIONARY_ROWS:
+        return {}
+    unique = {name: encoding for name, encoding in UNIQUE_COLUMNS.items() if name in first.column_names}
+    return {"use_dictionary": [c for c in first.column_names if c not in unique], "column_encoding": unique}
+
+
 def run(raw: str, settings: dict, samples_out: str, rejects_out: str) -> dict:
     """Ingest one session's raw file to samples.parquet and rejects.csv, streaming both (bounded memory);
     a bad file is a failed session. Any other error removes the partial files and propagates."""
     from allanflow.io import CsvWriter, TableWriter, write_table
 
-    samples = TableWriter(samples_out)
+    samples = TableWriter(samples_out, sample_encodings)
     rejects = CsvWriter(rejects_out, REJECT_SCHEMA)
     try:
         meta = ingest_stream(raw, settings["sensor"], samples.write, rejects.write, settings.get("limits"))

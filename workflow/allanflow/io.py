@@ -80,9 +80,12 @@ class TableWriter:
     the next one; at most one frame waits, so memory stays at two frames.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, options=None) -> None:
+        """``options``: a function of the first frame (an Arrow table) giving writer options that differ
+        from PARQUET_OPTIONS (a column's encoding), for a writer that knows its columns."""
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
+        self.options = options
         self.writer: pq.ParquetWriter | None = None
         self.schema = None
         self.pool = ThreadPoolExecutor(max_workers=1)
@@ -93,7 +96,8 @@ class TableWriter:
         if self.writer is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.schema = arrow.schema
-            self.writer = pq.ParquetWriter(str(self.partial), self.schema, **PARQUET_OPTIONS)
+            options = PARQUET_OPTIONS | (self.options(arrow) if self.options else {})
+            self.writer = pq.ParquetWriter(str(self.partial), self.schema, **options)
         self._wait()
         if not arrow.schema.equals(self.schema):  # a cast only where needed: it imports pyarrow.compute
             arrow = arrow.cast(self.schema)

@@ -72,18 +72,12 @@ def open_raw(path: str | Path):
     return stream
 
 
-def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None) -> Iterator[bytes]:
-    """The file's text in pieces of at most about ``chunk_bytes`` and CHUNK_LINES lines that each end at
-    a line end, so memory stays bounded whatever the file holds (see :func:`read_pieces`)."""
-    return (piece for piece, _ in read_pieces(path, chunk_bytes, max_line_bytes))
-
-
 def read_pieces(
     path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None
 ) -> Iterator[tuple[bytes, int | None]]:
     """The file's text in pieces of at most about ``chunk_bytes`` and CHUNK_LINES lines that each end at
-    a line end, each with its count of LF line ends when it holds no CR (None when it does, as CR and
-    CRLF line ends are only counted once normalised).
+    a line end, so memory stays bounded whatever the file holds; each with its count of LF line ends
+    when it holds no CR (None when it does: CR and CRLF line ends are counted once normalised).
 
     A piece ends after an LF, or after a CR that is not followed by LF, so a CRLF pair is never split.
     A line longer than ``max_line_bytes`` is never held: it becomes a TOO_LONG marker line with its
@@ -210,8 +204,10 @@ class LineStore:
         """``line_ends``: the count of LF in ``data`` when the reader knows it (it then holds no CR)."""
         if strip_bom and data.startswith(b"\xef\xbb\xbf"):
             data = data[3:]
-        if line_ends is None or b"\r" in data:
-            data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n") if b"\r" in data else data
+        has_cr = b"\r" in data
+        if has_cr:
+            data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+        if has_cr or line_ends is None:
             line_ends = count_byte(data, 10)
         self.data = data
         self.n_lines = line_ends + (1 if data and not data.endswith(b"\n") else 0)
