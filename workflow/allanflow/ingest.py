@@ -31,6 +31,7 @@ from allanflow.tables import (
     LineStore,
     MidnightUnwrap,
     Rejects,
+    as_series,
     parse_table,
     read_ahead,
     read_pieces,
@@ -409,7 +410,7 @@ class _Assembler:
             part = lines[at : at + REJECT_BATCH]
             texts = [_line_text(store, int(line) - 1) for line in part]
             frame = pl.DataFrame(
-                {"line": part + self.lines_before, "reason": reasons[at : at + REJECT_BATCH], "text": texts},
+                {"line": as_series(part + self.lines_before), "reason": reasons[at : at + REJECT_BATCH], "text": texts},
                 schema=REJECT_SCHEMA,
             )
             self.on_rejects(frame)
@@ -445,9 +446,10 @@ class _Assembler:
     def _samples(self, parsed, t: np.ndarray, kept: np.ndarray, keep: np.ndarray) -> pl.DataFrame:
         """The chunk's kept samples in SI units (scaled by polars, in parallel)."""
         present = [q for q in (*AXES, "temp_c") if q in parsed.cols]
-        frame = pl.DataFrame({"t": t, **{q: parsed.cols[q] for q in present}, "line": kept + self.lines_before})
+        columns = {"t": t, **{q: parsed.cols[q] for q in present}, "line": kept + self.lines_before}
+        frame = pl.DataFrame({q: as_series(v) if isinstance(v, np.ndarray) else v for q, v in columns.items()})
         if not keep.all():
-            frame = frame.filter(pl.Series(keep))
+            frame = frame.filter(as_series(keep))
         if self.accel_factor is None and frame.height:  # unit unknown: inferred once, from the first chunk
             means = frame.select(pl.col(a).mean() for a in ("ax", "ay", "az") if a in present).row(0)
             unit, self.accel_factor = infer_accel_unit(means)

@@ -556,11 +556,35 @@ def parse_table(store: LineStore, first: int, layout: Layout) -> Parsed:
     slow_rows = slow.lines - first - 1
     ok[slow_rows] = True
     lines = np.flatnonzero(ok) + first + 1
-    kept = frame.select(quantities) if ok.all() else frame.select(quantities).filter(pl.Series(ok))
+    kept = frame.select(quantities) if ok.all() else frame.select(quantities).filter(as_series(ok))
     if slow_rows.size:
-        at = pl.Series(np.searchsorted(lines, slow.lines))
-        kept = kept.with_columns(kept[q].scatter(at, slow.cols[q]) for q in quantities)
+        at = as_series(np.searchsorted(lines, slow.lines))
+        kept = kept.with_columns(kept[q].scatter(at, as_series(slow.cols[q])) for q in quantities)
     return Parsed({q: kept[q] for q in quantities}, lines, slow.rejects, slow.recognised, slow.resets)
+
+
+def as_series(values: np.ndarray) -> pl.Series:
+    """An unnamed polars Series over a 1-d numpy array of float64, int64 or bool, without a copy, through the
+    Arrow C interface: polars' numpy path imports numpy.ma on its first call and its pyarrow path
+    pyarrow.compute (each up to half a second on a busy machine, more than polars takes to read 10 MB)."""
+    import pyarrow as pa  # the stage's Parquet writer loads it in any case
+
+    values = np.ascontiguousarray(values)
+    if values.dtype == np.bool_:
+        kind, buffer = pa.bool_(), pa.py_buffer(np.packbits(values, bitorder="little"))
+    else:
+        kind, buffer = pa.from_numpy_dtype(values.dtype), pa.py_buffer(values)
+    return pl.Series(_CArray(pa.Array.from_buffers(kind, values.size, [None, buffer])))
+
+
+class _CArray:
+    """An Arrow array seen only through the Arrow C data interface (how polars then imports it)."""
+
+    def __init__(self, array) -> None:
+        self.array = array
+
+    def __arrow_c_array__(self, requested_schema=None):
+        return self.array.__arrow_c_array__(requested_schema)
 
 
 def _read_delimited(data: bytes, **options) -> pl.DataFrame:
