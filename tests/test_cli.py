@@ -32,8 +32,8 @@ def test_a_full_disk_fails_the_job_and_leaves_no_partial_file(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
 
-    def small_disk():  # files of at most 64 KB: writes past that fail with EFBIG, as on a full disk
-        resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 16, 1 << 16))
+    def small_disk():  # files of at most 16 KB: writes past that fail with EFBIG, as on a full disk
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 14, 1 << 14))  # samples.parquet takes 59 KB
 
     result = subprocess.run(
         ["allanflow", "ingest", f"--raw={raw}", f"--settings={INGEST}", f"--samples={out}/s.parquet",
