@@ -31,11 +31,13 @@ from allanflow.tables import (
     LineStore,
     MidnightUnwrap,
     Rejects,
-    TimeBase,
-    iter_chunks,
+    as_series,
     parse_table,
+    read_ahead,
+    read_pieces,
     reject_text,
 )
+from allanflow.timebase import TimeBase, median, weighted_median
 from allanflow.timing import BurstRetimer
 from allanflow.units import (
     MPU6050_ACCEL_LSB_PER_G,
@@ -304,14 +306,14 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
         from allanflow import rosbag
 
         return rosbag.ingest_stream(path, sensor, on_samples, lambda rows: on_rejects(rejects_frame(rows)))
-    chunks = iter_chunks(path, max_line_bytes=limits["max_line_bytes"])
-    data = next(chunks, b"")
+    pieces = read_ahead(read_pieces(path, max_line_bytes=limits["max_line_bytes"]))
+    data, line_ends = next(pieces, (b"", 0))
     if not data or (len(data) < 1 << 20 and not data.strip()):
         raise IngestError(f"{path}: file is empty")
     sample = data[:100_000]
     if sample.count(b"\x00") > 0.3 * len(sample):
         raise IngestError(f"{path}: binary file, expected a text log ({fmt})")
-    store = LineStore(data)
+    store = LineStore(data, line_ends=line_ends)
     encoding = store.choose_encoding(("utf-8", "gb18030") if fmt == "beedata" else ("utf-8", "latin-1"))
     head = [store.text(i) for i in range(len(store.head(2000)))]
     meta: dict = {"format": fmt, "file": str(path), "encoding": encoding}
@@ -335,8 +337,8 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
     assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
     assembler.feed(store, first, recognised)
     del store, data
-    for data in chunks:
-        assembler.feed(LineStore(data, encoding, strip_bom=False), 0, set())
+    for data, line_ends in pieces:
+        assembler.feed(LineStore(data, encoding, strip_bom=False, line_ends=line_ends), 0, set())
     return assembler.finish()
 
 
@@ -408,7 +410,7 @@ class _Assembler:
             part = lines[at : at + REJECT_BATCH]
             texts = [_line_text(store, int(line) - 1) for line in part]
             frame = pl.DataFrame(
-                {"line": part + self.lines_before, "reason": reasons[at : at + REJECT_BATCH], "text": texts},
+                {"line": as_series(part + self.lines_before), "reason": reasons[at : at + REJECT_BATCH], "text": texts},
                 schema=REJECT_SCHEMA,
             )
             self.on_rejects(frame)
@@ -444,9 +446,10 @@ class _Assembler:
     def _samples(self, parsed, t: np.ndarray, kept: np.ndarray, keep: np.ndarray) -> pl.DataFrame:
         """The chunk's kept samples in SI units (scaled by polars, in parallel)."""
         present = [q for q in (*AXES, "temp_c") if q in parsed.cols]
-        frame = pl.DataFrame({"t": t, **{q: parsed.cols[q] for q in present}, "line": kept + self.lines_before})
+        columns = {"t": t, **{q: parsed.cols[q] for q in present}, "line": kept + self.lines_before}
+        frame = pl.DataFrame({q: as_series(v) if isinstance(v, np.ndarray) else v for q, v in columns.items()})
         if not keep.all():
-            frame = frame.filter(pl.Series(keep))
+            frame = frame.filter(as_series(keep))
         if self.accel_factor is None and frame.height:  # unit unknown: inferred once, from the first chunk
             means = frame.select(pl.col(a).mean() for a in ("ax", "ay", "az") if a in present).row(0)
             unit, self.accel_factor = infer_accel_unit(means)
@@ -482,7 +485,7 @@ class _Assembler:
             t = samples["t"].head(RATE_STEPS + 1).to_numpy()
             steps = np.diff(t if self.t_last is None else np.concatenate([[self.t_last], t]))
             if steps.size:
-                self.steps.append((float(np.median(steps)), steps.size))
+                self.steps.append((median(steps), steps.size))
             self.t_first = float(t[0]) if self.t_first is None else self.t_first
             self.t_last = float(samples["t"][-1])
 
@@ -515,7 +518,7 @@ class _Assembler:
                 f"{self.bursts.n_retimed} lines arrived in bursts sharing host timestamps; each is a sample, "
                 f"spaced by the mean rate of the bursts ({self.bursts.rate_hz:.6g} Hz)"
             )
-        rate_ts = 1.0 / _weighted_median(self.steps) if self.steps else None
+        rate_ts = 1.0 / weighted_median(self.steps) if self.steps else None
         return (
             self.meta
             | {
@@ -528,17 +531,6 @@ class _Assembler:
             }
             | {k: v for k, v in counts.items() if k != "n_data_lines"}
         )
-
-
-def _weighted_median(values: list[tuple[float, int]]) -> float:
-    """Median of per-chunk medians weighted by their counts (the exact median for one chunk)."""
-    order = sorted(values)
-    half, total = sum(c for _, c in order) / 2.0, 0
-    for value, count in order:
-        total += count
-        if total >= half:
-            return value
-    return order[-1][0]
 
 
 def infer_accel_unit(means: tuple[float, ...]) -> tuple[str, float]:
@@ -571,12 +563,29 @@ def empty_samples() -> pl.DataFrame:
     )
 
 
+# A float64 or int64 column chunk of more distinct values than this overflows the Parquet writer's 1 MB
+# dictionary page, and the writer falls back to plain pages after hashing that many values.
+DICTIONARY_ROWS = (1 << 20) // 8
+UNIQUE_COLUMNS = {"t": "BYTE_STREAM_SPLIT", "line": "DELTA_BINARY_PACKED"}  # never a repeated value
+
+
+def sample_encodings(first) -> dict:
+    """Writer options of samples.parquet, from its first frame (an Arrow table): ``t`` and ``line`` never
+    repeat a value, so where their row groups overflow the dictionary page they skip the dictionary
+    attempt, in the encodings made for such columns (byte-stream split for the times, delta for the
+    line numbers); smaller records keep the default dictionary, and so their files' bytes."""
+    if first.num_rows <= DICTIONARY_ROWS:
+        return {}
+    unique = {name: encoding for name, encoding in UNIQUE_COLUMNS.items() if name in first.column_names}
+    return {"use_dictionary": [c for c in first.column_names if c not in unique], "column_encoding": unique}
+
+
 def run(raw: str, settings: dict, samples_out: str, rejects_out: str) -> dict:
     """Ingest one session's raw file to samples.parquet and rejects.csv, streaming both (bounded memory);
     a bad file is a failed session. Any other error removes the partial files and propagates."""
     from allanflow.io import CsvWriter, TableWriter, write_table
 
-    samples = TableWriter(samples_out)
+    samples = TableWriter(samples_out, sample_encodings)
     rejects = CsvWriter(rejects_out, REJECT_SCHEMA)
     try:
         meta = ingest_stream(raw, settings["sensor"], samples.write, rejects.write, settings.get("limits"))

@@ -57,9 +57,12 @@ class TableWriter:
     the next one; at most one frame waits, so memory stays at two frames.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, options=None) -> None:
+        """``options``: a function of the first frame (an Arrow table) giving writer options that differ
+        from PARQUET_OPTIONS (a column's encoding), for a writer that knows its columns."""
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
+        self.options = options
         self.writer: pq.ParquetWriter | None = None
         self.schema = None
         self.pool = ThreadPoolExecutor(max_workers=1)
@@ -70,9 +73,12 @@ class TableWriter:
         if self.writer is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.schema = arrow.schema
-            self.writer = pq.ParquetWriter(str(self.partial), self.schema, **PARQUET_OPTIONS)
+            options = PARQUET_OPTIONS | (self.options(arrow) if self.options else {})
+            self.writer = pq.ParquetWriter(str(self.partial), self.schema, **options)
         self._wait()
-        self.pending = self.pool.submit(self.writer.write_table, arrow.cast(self.schema), ROW_GROUP_ROWS)
+        if not arrow.schema.equals(self.schema):  # a cast only where needed: it imports pyarrow.compute
+            arrow = arrow.cast(self.schema)
+        self.pending = self.pool.submit(self.writer.write_table, arrow, ROW_GROUP_ROWS)
 
     def _wait(self) -> None:
         if self.pending is not None:

@@ -17,7 +17,9 @@ import stat
 import warnings
 import zlib
 from array import array
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -70,9 +72,12 @@ def open_raw(path: str | Path):
     return stream
 
 
-def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None) -> Iterator[bytes]:
+def read_pieces(
+    path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None
+) -> Iterator[tuple[bytes, int | None]]:
     """The file's text in pieces of at most about ``chunk_bytes`` and CHUNK_LINES lines that each end at
-    a line end, so memory stays bounded whatever the file holds.
+    a line end, so memory stays bounded whatever the file holds; each with its count of LF line ends
+    when it holds no CR (None when it does: CR and CRLF line ends are counted once normalised).
 
     A piece ends after an LF, or after a CR that is not followed by LF, so a CRLF pair is never split.
     A line longer than ``max_line_bytes`` is never held: it becomes a TOO_LONG marker line with its
@@ -83,7 +88,8 @@ def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes
     stream = open_raw(path)
     pending = bytearray()
     tail = 0  # bytes of the unfinished line at the end of pending
-    n_lines = 0
+    n_lines = 0  # line ends (LF and CR) read since the last piece: the CHUNK_LINES cap
+    n_lf = 0  # LF in pending (never in its unfinished line: an LF always ends one)
     long_line: list | None = None  # [first bytes, length so far] of a line being skipped
     with stream:
         while block := _read(stream, read_bytes, path):
@@ -101,20 +107,46 @@ def iter_chunks(path: str | Path, chunk_bytes: int | None = None, max_line_bytes
                     continue
                 pending += _too_long_line(long_line[0], long_line[1] + end)
                 long_line, start = None, end
-            view = memoryview(block)[start:]
-            pending += view
-            n_lines += block.count(b"\n", start) + block.count(b"\r", start)
-            last = _last_line_end(view)
-            tail = len(view) - last if last else tail + len(view)
+            pending += memoryview(block)[start:]
+            has_cr = block.find(b"\r", start) >= 0
+            lf = count_byte(block, 10, start)
+            n_lf += lf
+            n_lines += lf + (count_byte(block, 13, start) if has_cr else 0)
+            last = _last_line_end(block, start, has_cr)
+            tail = len(block) - start - last if last else tail + len(block) - start
             if (len(pending) >= chunk_bytes or n_lines >= CHUNK_LINES) and len(pending) > tail:
-                cut = len(pending) - tail
-                yield bytes(pending[:cut])
-                del pending[:cut]
-                n_lines = 0
+                yield _take(pending, len(pending) - tail, n_lf)
+                n_lines = n_lf = 0
         if long_line is not None:
             pending += _too_long_line(long_line[0], long_line[1])
         if pending:
-            yield bytes(pending)
+            yield _take(pending, len(pending), n_lf)
+
+
+def count_byte(data: bytes, value: int, start: int = 0) -> int:
+    """How often the byte ``value`` occurs in ``data[start:]`` (vectorised: several times bytes.count)."""
+    return int(np.count_nonzero(np.frombuffer(data, dtype=np.uint8, offset=start) == value))
+
+
+def _take(pending: bytearray, cut: int, n_lf: int) -> tuple[bytes, int | None]:
+    """The first ``cut`` bytes of ``pending``, removed from it (one copy), and their count of LF (all of
+    ``pending``'s, ``n_lf``) when they hold no CR."""
+    with memoryview(pending) as view, view[:cut] as head:
+        piece = bytes(head)
+    del pending[:cut]
+    return piece, (n_lf if piece.find(b"\r") < 0 else None)
+
+
+def read_ahead(items: Iterator, ahead: int = 1) -> Iterator:
+    """``items`` produced on a thread ``ahead`` of the consumer: reading and counting the next piece of a
+    file overlaps the work on this one (file reads and gunzip release the GIL). An exception raised
+    while producing an item is raised where that item would have come."""
+    done = object()
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        queued = deque(pool.submit(next, items, done) for _ in range(ahead))
+        while (item := queued.popleft().result()) is not done:
+            queued.append(pool.submit(next, items, done))
+            yield item
 
 
 def _read(stream, size: int, path: Path) -> bytes:
@@ -149,12 +181,14 @@ def reject_text(raw: bytes, text: str | None) -> str:
     return printable(text if text is not None else raw)
 
 
-def _last_line_end(data) -> int:
-    """Offset just past the last complete line end of ``data`` (0 when there is none)."""
-    data = bytes(data) if isinstance(data, memoryview) else data
-    lf = data.rfind(b"\n") + 1
-    cr = data.rfind(b"\r", lf, len(data) - 1) + 1  # a lone CR after the last LF, not the final byte
-    return max(lf, cr)
+def _last_line_end(data: bytes, start: int = 0, has_cr: bool = True) -> int:
+    """Offset (from ``start``) just past the last complete line end of ``data[start:]`` (0 when there is
+    none); ``has_cr``: whether that part holds a CR at all."""
+    lf = max(data.rfind(b"\n", start) + 1 - start, 0)
+    if not has_cr:
+        return lf
+    cr = data.rfind(b"\r", start + lf, len(data) - 1) + 1  # a lone CR after the last LF, not the final byte
+    return max(lf, cr - start if cr else 0)
 
 
 class LineStore:
@@ -164,13 +198,19 @@ class LineStore:
     the first HEAD_BYTES is asked for (the fast path of a clean file never asks).
     """
 
-    def __init__(self, data: bytes, encoding: str = "utf-8", strip_bom: bool = True) -> None:
+    def __init__(
+        self, data: bytes, encoding: str = "utf-8", strip_bom: bool = True, line_ends: int | None = None
+    ) -> None:
+        """``line_ends``: the count of LF in ``data`` when the reader knows it (it then holds no CR)."""
         if strip_bom and data.startswith(b"\xef\xbb\xbf"):
             data = data[3:]
-        if b"\r" in data:
+        has_cr = b"\r" in data
+        if has_cr:
             data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+        if has_cr or line_ends is None:
+            line_ends = count_byte(data, 10)
         self.data = data
-        self.n_lines = data.count(b"\n") + (1 if data and not data.endswith(b"\n") else 0)
+        self.n_lines = line_ends + (1 if data and not data.endswith(b"\n") else 0)
         self._starts, self._ends = self._offsets(data[:HEAD_BYTES])
         self._complete = len(data) <= HEAD_BYTES
         self.encoding = encoding
@@ -376,10 +416,16 @@ class Parsed:
     resets: list[int]
 
 
-def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]):
-    """One line: ("sample", values, stripped) | ("recognised",) | ("reject", reason, text)."""
+DUPLICATE = "duplicate of the previous line"
+HEADER_REPEAT = "header repeated mid-file (device reset?)"
+
+
+def classify(text: str | None, layout: Layout, index: dict[str, int]):
+    """One line: ("sample", values, stripped) | ("recognised",) | ("reject", reason) | ("reset", reason),
+    the last a reject that also marks a device reset (the header printed again). A reject's text is
+    taken from its chunk when it is written."""
     if text is None:
-        return ("reject", "undecodable bytes (baud mismatch or reset?)", printable(raw))
+        return ("reject", "undecodable bytes (baud mismatch or reset?)")
     stripped = text.strip()
     if not stripped:
         return ("recognised",)
@@ -388,29 +434,29 @@ def classify(text: str | None, raw: bytes, layout: Layout, index: dict[str, int]
     if layout.host_time:
         stamp = HOST_STAMP.match(stripped)
         if stamp is None:
-            return ("reject", "no host timestamp at the start", printable(text))
+            return ("reject", "no host timestamp at the start")
         try:
             host_t = host_seconds(stamp.group("stamp"))
         except ValueError:
-            return ("reject", "invalid host timestamp", printable(text))
+            return ("reject", "invalid host timestamp")
         stripped = stripped[stamp.end() :].strip()
     if layout.header is not None and stripped == layout.header:
-        return ("reject", "header repeated mid-file (device reset?)", printable(text))
+        return ("reset", HEADER_REPEAT)
     if stripped.startswith("#"):
-        return ("reject", "comment or debug message inside data", printable(text))
+        return ("reject", "comment or debug message inside data")
     if layout.prefix and not stripped.startswith(layout.prefix):
-        return ("reject", f"does not start with {layout.prefix!r}", printable(text))
+        return ("reject", f"does not start with {layout.prefix!r}")
     parts = split_fields(stripped, layout)
     if len(parts) != len(layout.fields):
-        return ("reject", f"{len(parts)} fields, expected {len(layout.fields)}", printable(text))
+        return ("reject", f"{len(parts)} fields, expected {len(layout.fields)}")
     values = {}
     for name, (quantity, _factor) in layout.roles.items():
         token = parts[index[name]]
         if not NUMBER.match(token):
-            return ("reject", f"field {name!r} is not a number: {token[:20]!r}", printable(text))
+            return ("reject", f"field {name!r} is not a number: {token[:20]!r}")
         value = _time_value(token, layout) if quantity == "t" else float(token)
         if not -FLOAT_LIMIT < value < FLOAT_LIMIT:  # 1e400 parses to inf: no sensor prints that
-            return ("reject", f"field {name!r} is out of range", printable(text))
+            return ("reject", f"field {name!r} is out of range")
         values[quantity] = value
     if host_t is not None:
         values["host_t"] = host_t
@@ -422,10 +468,6 @@ def _time_value(token: str, layout: Layout) -> float:
     if layout.time_origin and token.lstrip("+-").isdigit():
         return float(int(token) - layout.time_origin)
     return float(token) - layout.time_origin
-
-
-DUPLICATE = "duplicate of the previous line"
-HEADER_REPEAT = "header repeated mid-file (device reset?)"
 
 
 def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout) -> Parsed:
@@ -442,12 +484,12 @@ def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout) -> P
         i = int(i)
         raw = store.raw(i)
         long_reason = too_long_reason(raw)
-        verdict = ("reject", long_reason) if long_reason else classify(store.decode(raw), raw, layout, index)
+        verdict = ("reject", long_reason) if long_reason else classify(store.decode(raw), layout, index)
         if verdict[0] == "recognised":
             recognised += 1
-        elif verdict[0] == "reject":
+        elif verdict[0] in ("reject", "reset"):
             rejects.add(i + 1, verdict[1])
-            if verdict[1] == HEADER_REPEAT:
+            if verdict[0] == "reset":
                 resets.append(i + 1)
         elif verdict[2] == last and layout.time_unit_s is not None:
             # with a timestamp in the line an exact repeat is a logger duplicate; without one it may be
@@ -514,11 +556,35 @@ def parse_table(store: LineStore, first: int, layout: Layout) -> Parsed:
     slow_rows = slow.lines - first - 1
     ok[slow_rows] = True
     lines = np.flatnonzero(ok) + first + 1
-    kept = frame.select(quantities) if ok.all() else frame.select(quantities).filter(pl.Series(ok))
+    kept = frame.select(quantities) if ok.all() else frame.select(quantities).filter(as_series(ok))
     if slow_rows.size:
-        at = pl.Series(np.searchsorted(lines, slow.lines))
-        kept = kept.with_columns(kept[q].scatter(at, slow.cols[q]) for q in quantities)
+        at = as_series(np.searchsorted(lines, slow.lines))
+        kept = kept.with_columns(kept[q].scatter(at, as_series(slow.cols[q])) for q in quantities)
     return Parsed({q: kept[q] for q in quantities}, lines, slow.rejects, slow.recognised, slow.resets)
+
+
+def as_series(values: np.ndarray) -> pl.Series:
+    """An unnamed polars Series over a 1-d numpy array of float64, int64 or bool, without a copy, through the
+    Arrow C interface: polars' numpy path imports numpy.ma on its first call and its pyarrow path
+    pyarrow.compute (each up to half a second on a busy machine, more than polars takes to read 10 MB)."""
+    import pyarrow as pa  # the stage's Parquet writer loads it in any case
+
+    values = np.ascontiguousarray(values)
+    if values.dtype == np.bool_:
+        kind, buffer = pa.bool_(), pa.py_buffer(np.packbits(values, bitorder="little"))
+    else:
+        kind, buffer = pa.from_numpy_dtype(values.dtype), pa.py_buffer(values)
+    return pl.Series(_CArray(pa.Array.from_buffers(kind, values.size, [None, buffer])))
+
+
+class _CArray:
+    """An Arrow array seen only through the Arrow C data interface (how polars then imports it)."""
+
+    def __init__(self, array) -> None:
+        self.array = array
+
+    def __arrow_c_array__(self, requested_schema=None):
+        return self.array.__arrow_c_array__(requested_schema)
 
 
 def _read_delimited(data: bytes, **options) -> pl.DataFrame:
@@ -542,84 +608,3 @@ def _duplicates(store: LineStore, frame: pl.DataFrame, ok: np.ndarray, first: in
         k for k in candidates if store.raw(int(rows[k]) + first).strip() == store.raw(int(rows[k - 1]) + first).strip()
     ]
     return rows[np.asarray(same, dtype=np.int64)] if same else np.zeros(0, dtype=np.int64)
-
-
-# --- time base ------------------------------------------------------------------------------------
-
-WRAP_BITS = np.array([8, 16, 32], dtype=np.int64)
-FLAG_KEPT, FLAG_BACKWARDS, FLAG_REPEAT, FLAG_WRAP, FLAG_RESET = 0, 1, 2, 3, 4
-
-
-class TimeBase:
-    """Seconds from the first sample, fed chunk by chunk, and a keep-mask of samples with usable time.
-
-    Counter wrap-around (8/16/32-bit millis()/micros()) is unwrapped; a sample whose time goes backwards
-    (not a wrap) or repeats is dropped; a reset restarts the count, is bridged by one nominal interval
-    and recorded. Without a time column the config's ``rate_hz`` sets the time. The nominal interval is
-    the median positive step of the first chunk (the whole file when it fits one chunk).
-    """
-
-    def __init__(self, time_unit_s: float | None, rate_hz: float | None) -> None:
-        self.time_unit_s, self.rate_hz = time_unit_s, rate_hz
-        self.n_seen = 0
-        self.nominal: float | None = None
-        self.reset_pending = False
-        self._state = (0.0, 0.0, 0.0, False)  # offset, last, origin, started
-
-    @property
-    def clock(self) -> str:
-        return "config rate_hz" if self.time_unit_s is None else "log timestamps"
-
-    def feed(self, raw_t: np.ndarray | None, n: int, reset_after: list[int]) -> tuple[np.ndarray, np.ndarray, dict]:
-        """Times (s) and keep-mask of the next ``n`` samples, and their events as chunk-local indices.
-
-        ``reset_after``: indices after which the device reset (-1: before this chunk's first sample).
-        """
-        events: dict = {"wraps": [], "backwards": [], "repeats": [], "resets": []}
-        if raw_t is None:
-            if not self.rate_hz:
-                raise IngestError("no time column and no rate_hz in the sensor config")
-            t = (self.n_seen + np.arange(n)) / self.rate_hz
-            self.n_seen += n
-            return t, np.ones(n, dtype=bool), events
-        counts = np.asarray(raw_t, dtype=np.float64)
-        steps = self._steps(counts)
-        if self.nominal is None:
-            positive = steps[steps > 0]
-            if steps.size:
-                self.nominal = float(np.median(positive)) if positive.size else 1.0
-        after = set(reset_after) | ({-1} if self.reset_pending else set())
-        self.reset_pending = n - 1 in after  # after this chunk's last sample: applies to the next one's first
-        resets = np.asarray(sorted(after), dtype=np.int64)
-        unwrapped, flags, bits = self._unwrap(counts, steps, resets)
-        self.n_seen += n
-        events["wraps"] = [(int(i), int(bits[i])) for i in np.flatnonzero(flags == FLAG_WRAP)]
-        events["backwards"] = np.flatnonzero(flags == FLAG_BACKWARDS).tolist()
-        events["repeats"] = np.flatnonzero(flags == FLAG_REPEAT).tolist()
-        events["resets"] = np.flatnonzero(flags == FLAG_RESET).tolist()
-        keep = (flags != FLAG_BACKWARDS) & (flags != FLAG_REPEAT)
-        return unwrapped * self.time_unit_s, keep, events
-
-    def _steps(self, counts: np.ndarray) -> np.ndarray:
-        """Steps between consecutive counts, the first from the previous chunk's last count."""
-        _, last, _, started = self._state
-        return np.diff(np.concatenate([[last], counts]) if started else counts)
-
-    def _unwrap(self, counts: np.ndarray, steps: np.ndarray, resets: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Continuous counts, a flag and the wrap bits per sample; updates the carried state."""
-        offset, _, origin, started = self._state
-        if counts.size and resets.size == 0 and np.all(steps > 0):
-            # a clean chunk (every step forward, no reset): no compiled loop, nor its start-up, needed
-            origin = origin if started else float(counts[0])
-            self._state = (offset, float(counts[-1]), origin, True)
-            no_events = np.zeros(counts.size, dtype=np.int64)
-            return counts + offset - origin, no_events, no_events
-        from allanflow._kernels import unwrap_counts
-
-        unwrapped, flags, bits, *state = unwrap_counts(counts, self.nominal or 1.0, resets, *self._state)
-        self._state = tuple(state)
-        return unwrapped, flags, bits
-
-    @property
-    def nominal_dt_s(self) -> float | None:
-        return None if self.nominal is None or self.time_unit_s is None else self.nominal * self.time_unit_s
