@@ -142,8 +142,8 @@ def test_kind_of_every_axis():
         kind_of("temp_c")
 
 
-# Modules left to the ingest subsystem's restructuring, and plots.py's figure code (its unit labels).
-PREFIX_ALLOWED = {"ingest.py", "tables.py", "_kernels.py", "timing.py", "csvformats.py", "plots.py"}
+# None: every module asks the domain module.
+PREFIX_ALLOWED: set[str] = set()
 PREFIX_IDIOMS = re.compile(r"""startswith\(["'][ag]["']\)|\[0\]\s*==\s*["'][ag]["']|axis\[0\]|name\[0\]""")
 
 

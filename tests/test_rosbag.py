@@ -120,7 +120,7 @@ def bags(tmp_path_factory) -> dict:
 def _run(raw, tmp_path, sensor: dict) -> tuple[pl.DataFrame, pl.DataFrame, dict]:
     samples, rejects = tmp_path / "samples.parquet", tmp_path / "rejects.csv"
     meta = ingest.run(str(raw), {"sensor": sensor, "session": "s"}, str(samples), str(rejects))
-    assert meta["status"] == "ok", meta.get("reason")
+    assert meta["status"] == "pass", meta.get("reason")
     table, stored = read_table(samples)
     return table, pl.read_csv(rejects), stored
 

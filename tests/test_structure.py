@@ -14,9 +14,6 @@ INGEST_MODULES = {
     "ingest", "tables", "timebase", "_ingest_kernels", "timing", "csvformats", "rosbag", "record",
     "imudecode", "mcapfast", "ros1fast", "bagwrite",
 }  # fmt: skip
-# Cycles outside ingest that a module's owner is to break (report side: report and compare lend replay a
-# helper each). Listed exactly, so a new cycle fails, and a listed one that is gone asks to be struck off.
-KNOWN_CYCLES: set[frozenset[str]] = {frozenset({"compare", "replay", "report"})}
 
 
 def test_importing_the_allan_library_loads_no_ingest_module():
@@ -123,10 +120,8 @@ def test_import_graph_sees_function_level_and_from_imports(tmp_path):
 def test_no_import_cycle_in_the_package():
     graph = import_graph()
     groups = cycle_groups(graph)
-    new = [" -> ".join(_path_back(graph, g)) + f" (group {sorted(g)})" for g in groups if g not in KNOWN_CYCLES]
-    assert not new, "import cycle(s): " + "; ".join(new)
-    gone = KNOWN_CYCLES - {frozenset(g) for g in groups}
-    assert not gone, f"known cycle(s) {[sorted(g) for g in gone]} are gone: strike them off KNOWN_CYCLES"
+    found = [" -> ".join(_path_back(graph, g)) + f" (group {sorted(g)})" for g in groups]
+    assert not found, "import cycle(s): " + "; ".join(found)
 
 
 def test_no_ingest_module_is_in_a_cycle():

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 from allanflow import replay, study
-from allanflow.compare import pooled
+from allanflow.compare import pool_sessions
 from allanflow.contracts import Noise, Term
 from allanflow.simulate import PROFILES, TERMS, simulate_session
 from conftest import SHARED
@@ -99,7 +99,7 @@ def sessions_and_noises(**kwargs) -> tuple[list[dict], list[Noise]]:
 
 
 def test_replay_of_table2_itself_is_inside_everywhere_and_reproduces_the_ranking():
-    section = replay.comparison_replay(*sessions_and_noises(), pooled)
+    section = replay.comparison_replay(*sessions_and_noises(), pool_sessions)
     assert len(section["rows"]) == 30 and not any(r["outside"] for r in section["rows"])
     for r in section["rows"]:
         assert r["ieee"]["value"] == pytest.approx(r["printed"], rel=1e-12)
@@ -117,14 +117,14 @@ def test_replay_of_table2_itself_is_inside_everywhere_and_reproduces_the_ranking
 
 
 def test_replay_marks_a_disagreement_and_names_the_erratum_that_explains_it():
-    section = replay.comparison_replay(*sessions_and_noises(k_face_value=True), pooled)
+    section = replay.comparison_replay(*sessions_and_noises(k_face_value=True), pool_sessions)
     outside = [r for r in section["rows"] if r["outside"]]
     assert {(r["sensor"], r["term"]) for r in outside} == {("A302EX", "K")}
     assert all("√3" in r["why"] for r in outside)
 
 
 def test_replay_marks_an_unexplained_disagreement():
-    section = replay.comparison_replay(*sessions_and_noises(scale=3.0), pooled)
+    section = replay.comparison_replay(*sessions_and_noises(scale=3.0), pool_sessions)
     a302 = [r for r in section["rows"] if r["sensor"] == "A302EX"]
     assert all(r["outside"] for r in a302)
     assert a302[0]["why"] is None  # Q: neither an erratum nor the study's method explains it
@@ -134,7 +134,7 @@ def test_replay_checks_conclusions_only_where_intervals_separate():
     sessions, noises = sessions_and_noises()
     for axis in noises[1].axes.values():  # the A302EX's N only as an upper bound
         axis["N"] = Term.from_json(fitted(axis["N"].value, 0.0, 2 * axis["N"].value, identifiable=False))
-    section = replay.comparison_replay(sessions, noises, pooled)
+    section = replay.comparison_replay(sessions, noises, pool_sessions)
     noisier = next(c for c in section["conclusions"] if "clearly noisier" in c["text"])
     assert noisier["outcome"] == "not resolved"
     row = next(r for r in section["rows"] if r["sensor"] == "A302EX" and r["term"] == "N")
@@ -142,7 +142,7 @@ def test_replay_checks_conclusions_only_where_intervals_separate():
 
 
 def test_errata_show_what_the_dropped_factors_change():
-    section = replay.comparison_replay(*sessions_and_noises(), pooled)
+    section = replay.comparison_replay(*sessions_and_noises(), pool_sessions)
     k = next(r for r in section["errata"]["rows"] if (r["sensor"], r["axis"], r["term"]) == ("A302EX", "X", "K"))
     assert k["printed_si"] / k["face_value_si"] == pytest.approx(math.sqrt(3))
     assert k["fit_consistent"] / k["fit_as_study"] == pytest.approx(math.sqrt(3))
@@ -165,7 +165,7 @@ def test_replay_sections_render_with_escaped_text():
               "warmup_s": 3600.0, "n_samples": 28016}  # fmt: skip
     tau = np.geomspace(0.257, 3600, 20)
     curves = {a: [(s["sensor"], s["session"], tau, 1e-3 / np.sqrt(tau)) for s in sessions] for a in ("ax", "ay", "az")}
-    section = replay.comparison_section(sessions, noises, curves, pooled)
+    section = replay.comparison_section(sessions, noises, curves, pool_sessions)
     assert section["figure"].startswith("data:image/png;base64,")
     html = render(sessions, noise_table(noises), curves, study=section)
     assert "The study's Table 2, replayed" in html and "&lt;b&gt;x&lt;/b&gt;" in html

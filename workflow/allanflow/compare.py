@@ -16,7 +16,7 @@ import polars as pl
 from allanflow import plots, replay
 from allanflow.contracts import QC, Noise
 from allanflow.domain import AXES, KINDS, TERMS, kind_of
-from allanflow.report import data_uri, environment
+from allanflow.report import environment
 from allanflow.status import session_status
 
 NOISE_TABLE_SCHEMA = {
@@ -36,6 +36,11 @@ def noise_table(noises: list[Noise], sensors: list[str] | None = None) -> pl.Dat
         for term, c in terms.items()
     ]  # fmt: skip
     return pl.DataFrame(rows, schema=NOISE_TABLE_SCHEMA)
+
+
+def pool_sessions(noises: list[Noise], sensors: list[str]) -> dict[tuple[str, str, str], dict]:
+    """The sessions' noise files pooled per (sensor, axis, term), each filed under its sensor name."""
+    return pooled(noise_table(noises, sensors))
 
 
 def pooled(table: pl.DataFrame) -> dict[tuple[str, str, str], dict]:
@@ -156,7 +161,7 @@ def render(sessions: list[dict], table: pl.DataFrame, curves: dict, sensors_conf
         "grid": grid,
         "verdicts": verdicts(pool),
         "ranking": ranking(table, sensors_config),
-        "overlay": data_uri(plots.overlay(curves, sensors)) if curves else None,
+        "overlay": plots.data_uri(plots.overlay(curves, sensors)) if curves else None,
         "problems": [s for s in sessions if s["status"] != "pass"],
         "study": study,  # the replay of the study's Table 2 (allanflow.replay), None without study sensors
     }
@@ -202,7 +207,7 @@ def run(entries: list[dict], html_out: str, csv_out: str) -> None:
     Path(csv_out).parent.mkdir(parents=True, exist_ok=True)
     table.write_csv(csv_out, float_precision=6, float_scientific=True)
     ordered = {a: curves[a] for a in AXES if a in curves}
-    study = replay.comparison_section(sessions, noises, ordered, pooled)
+    study = replay.comparison_section(sessions, noises, ordered, pool_sessions)
     sensors_config = {s["sensor"]: s["sensor_config"] for s in sessions}
     Path(html_out).write_text(render(sessions, table, ordered, sensors_config, study), encoding="utf-8")
 

@@ -22,6 +22,7 @@ import csv
 import re
 from pathlib import Path
 
+from allanflow.domain import is_accel
 from allanflow.tables import NUMBER, IngestError, Layout
 from allanflow.units import STANDARD_GRAVITY, accel_to_si, gyro_to_si
 
@@ -101,7 +102,7 @@ def csv_layout(lines: list[str | None], sensor: dict, path: Path, content_lines)
             elif quantity == "temp":
                 roles[col] = ("temp_c", 1.0)
             else:
-                roles[col] = (quantity, accel if quantity[0] == "a" else gyro)
+                roles[col] = (quantity, accel if is_accel(quantity) else gyro)
         first, found = i + 1, {"delimiter": delimiter or "whitespace", "units_row": None}
         recognised.add(i + 1)
         after = _next_content(lines, first)
@@ -160,7 +161,7 @@ def _arduino_layout(lines, sensor: dict, path: Path, content_lines, accel: float
             continue
         fields = ARDUINO_FIELDS[len(parts)]
         time_unit = {"ms": 1e-3, "us": 1e-6, "s": 1.0}[sensor.get("time_unit", "ms")]
-        roles = {f: (f, accel if f[0] == "a" else gyro) for f in fields if f != "t"}
+        roles = {f: (f, accel if is_accel(f) else gyro) for f in fields if f != "t"}
         if "t" in fields:
             roles["t"] = ("t", time_unit)
         elif not sensor.get("rate_hz"):

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from allanflow import AXES
+from allanflow.contracts import IngestFailure
+from allanflow.domain import AXES, is_accel
 from allanflow.tables import (
     _SPLIT_ANY,
     DUPLICATE,
@@ -70,8 +71,8 @@ _TIME_NAMES = {
     "time_s": 1.0, "t_s": 1.0, "t": 1.0, "time": 1.0, "seconds": 1.0,
 }  # fmt: skip
 _AXIS_ALIASES = {
-    axis: {axis, f"{axis}_raw", f"{axis[0]}{axis[1]}_g", f"acc_{axis[1]}" if axis[0] == "a" else f"gyro_{axis[1]}",
-           f"acc{axis[1]}" if axis[0] == "a" else f"gyr{axis[1]}"}
+    axis: {axis, f"{axis}_raw", f"{axis}_g", f"acc_{axis[1]}" if is_accel(axis) else f"gyro_{axis[1]}",
+           f"acc{axis[1]}" if is_accel(axis) else f"gyr{axis[1]}"}
     for axis in AXES
 }  # fmt: skip
 _TEMP_NAMES = {"temp_raw": "raw", "temp": "raw", "temperature": "c", "temp_c": "c"}
@@ -131,7 +132,7 @@ def _mpu_layout(lines: list[str | None], sensor: dict, path: Path) -> tuple[Layo
             return _layout_from_names(names, accel, gyro, ",", s), i + 1, "csv-header", recognised | {i + 1}
         if wanted in ("auto", "i2cdevlib") and low.startswith("a/g:"):
             fields = ["ax", "ay", "az", "gx", "gy", "gz"]
-            roles = {a: (a, accel if a[0] == "a" else gyro) for a in fields}
+            roles = {a: (a, accel if is_accel(a) else gyro) for a in fields}
             return Layout(fields, roles, None, prefix="a/g:"), i, "i2cdevlib", recognised
         if wanted in ("auto", "numbers"):
             parts = [p for p in _SPLIT_ANY.split(s) if p]
@@ -159,7 +160,7 @@ def _strip_stamps(lines: list[str | None]) -> list[str | None]:
 def _numbers_layout(n: int, accel: float, gyro: float, sensor: dict) -> Layout:
     with_time = n in (4, 7)
     fields = (["t"] if with_time else []) + ["ax", "ay", "az"] + (["gx", "gy", "gz"] if n >= 6 else [])
-    roles = {a: (a, accel if a[0] == "a" else gyro) for a in fields if a != "t"}
+    roles = {a: (a, accel if is_accel(a) else gyro) for a in fields if a != "t"}
     time_unit = {"ms": 1e-3, "us": 1e-6, "s": 1.0}[sensor.get("time_unit", "ms")]
     if with_time:
         roles["t"] = ("t", time_unit)
@@ -177,7 +178,7 @@ def _layout_from_names(names: list[str], accel: float, gyro: float, delimiter: s
             continue
         for axis, aliases in _AXIS_ALIASES.items():
             if name in aliases:
-                roles[name] = (axis, accel if axis[0] == "a" else gyro)
+                roles[name] = (axis, accel if is_accel(axis) else gyro)
         if name in _TEMP_NAMES:
             if _TEMP_NAMES[name] == "raw":
                 roles[name] = ("temp_c", 1.0 / 340.0)
@@ -592,14 +593,14 @@ def run(raw: str, settings: dict, samples_out: str, rejects_out: str) -> dict:
     except IngestError as err:
         samples.abort()
         rejects.close()  # the lines rejected before the file was judged unreadable stay accounted for
-        meta = {"status": "fail", "reason": str(err), "stage": "ingest", "session": settings["session"], "file": raw}
+        meta = IngestFailure.failed(settings["session"], raw, str(err)).validated_json()
         write_table(samples_out, empty_samples(), meta)
         return meta
     except BaseException:
         samples.abort()
         rejects.abort()
         raise
-    meta = {**meta, "status": "ok", "session": settings["session"]}
+    meta = {**meta, "status": "pass", "session": settings["session"]}
     samples.close(meta)
     rejects.close()
     return meta

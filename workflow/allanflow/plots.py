@@ -6,6 +6,7 @@ is labelled with its SI unit.
 
 from __future__ import annotations
 
+import base64
 import io
 
 import matplotlib
@@ -13,11 +14,23 @@ import numpy as np
 import polars as pl
 from matplotlib.figure import Figure  # not pyplot: no GUI state to keep, and half a second less per job
 
-from allanflow.domain import TERMS
+from allanflow.domain import TERMS, kind_of
 
 OKABE_ITO = ["#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442", "#000000"]
 TERM_STYLE = {"Q": ":", "N": "--", "B": "-.", "K": (0, (5, 1, 1, 1)), "R": (0, (1, 3))}
-UNIT = {"a": "m/s²", "g": "rad/s", "t": "°C"}
+UNIT = {"accel": "m/s²", "gyro": "rad/s"}
+
+
+def data_uri(png: bytes) -> str:
+    """A PNG as a data URI, so the page that shows it opens offline."""
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+
+
+def unit_of(channel: str) -> str:
+    """The SI unit of a channel of the samples (an axis or the temperature), for axis labels."""
+    return "°C" if channel == "temp_c" else UNIT[kind_of(channel)]
+
+
 MAX_COLUMNS = 1000  # points per plotted series: min/max per pixel column of a ~1000 px wide figure
 
 matplotlib.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3, "svg.hashsalt": "allanflow"})
@@ -69,7 +82,7 @@ def timeseries(
     for k, (ax, name) in enumerate(zip(axes[:, 0], channels)):
         tt, lo, hi = envelope(t, samples[name].to_numpy())
         ax.fill_between(tt, lo, hi, color=OKABE_ITO[k % 6], lw=0.6, step="mid")
-        ax.set_ylabel(f"{name}\n[{UNIT[name[0]]}]")
+        ax.set_ylabel(f"{name}\n[{unit_of(name)}]")
         if cut_t is not None:
             ax.axvline(cut_t / 3600.0, color="black", lw=1.2, ls="--")
         if kept:
@@ -102,7 +115,7 @@ def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
         band = 3 * ev["sigma_block"]
         ax.axhspan(-band, band, color="#999999", alpha=0.2, lw=0)
         ax.axvline((cut_s + offset_s) / 60.0, color="black", ls="--", lw=1.2)
-        ax.set_ylabel(f"{name}\n[{UNIT[name[0]]}]")
+        ax.set_ylabel(f"{name}\n[{unit_of(name)}]")
         ax.legend(loc="upper right", fontsize=7)
     axes[-1, 0].set_xlabel(
         f"time [min]   (grey band: ±3σ of a {evidence['block_s']:.0f} s block mean from white noise; dashed: cut)"
@@ -144,7 +157,7 @@ def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, exclud
         ax.set_ylim(*ylim)
         ax.set_title(axis)
         ax.set_xlabel("τ [s]")
-        ax.set_ylabel(f"σ(τ) [{UNIT[axis[0]]}]")
+        ax.set_ylabel(f"σ(τ) [{unit_of(axis)}]")
     for k in range(len(axes_names), rows * cols):
         axs[k // cols, k % cols].axis("off")
     axs[0, 0].legend(fontsize=6, loc="lower left")
@@ -223,7 +236,7 @@ def bias_vs_temperature(block_means: dict[str, list], coefficients: dict[str, di
             ax.legend(fontsize=6, loc="upper left")
         ax.set_title(axis)
         ax.set_xlabel("temperature [°C]")
-        ax.set_ylabel(f"bias − mean [{UNIT[axis[0]]}]")
+        ax.set_ylabel(f"bias − mean [{unit_of(axis)}]")
     for k in range(len(names), rows * cols):
         axs[k // cols, k % cols].axis("off")
     return png(fig, gap_x=0.8, gap_y=0.8)
@@ -258,7 +271,7 @@ def overlay(curves: dict[str, list[tuple[str, str, np.ndarray, np.ndarray]]], se
         ax.set_yscale("log")
         ax.set_title(axis)
         ax.set_xlabel("τ [s]")
-        ax.set_ylabel(f"σ(τ) [{UNIT[axis[0]]}]")
+        ax.set_ylabel(f"σ(τ) [{unit_of(axis)}]")
         if len(ax.get_legend_handles_labels()[1]) <= 12:
             ax.legend(fontsize=6)
     for k in range(len(axes_names), rows * cols):

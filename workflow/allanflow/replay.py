@@ -100,14 +100,13 @@ def pooled_paper(noises: list[Noise]) -> dict[tuple[str, str], float]:
     return {k: statistics.median(v) for k, v in values.items()}
 
 
-def comparison_replay(sessions: list[dict], noises: list[Noise], pooled_fn) -> dict | None:
-    """The comparison's replay: per study sensor its sessions pooled (``pooled_fn`` over a noise table of
-    the study sensor names), the rows, the conclusions checked and the errata with this data's values.
+def comparison_replay(sessions: list[dict], noises: list[Noise], pool) -> dict | None:
+    """The comparison's replay: per study sensor its sessions pooled (``pool(noises, sensors)``, the
+    comparison's pooling of the noise files filed under the study sensor names), the rows, the
+    conclusions checked and the errata with this data's values.
 
     ``sessions`` carry ``study`` (or None) and ``gravity_error`` (m/s^2 or None) per session.
     """
-    from allanflow.compare import noise_table
-
     by_sensor: dict[str, list[Noise]] = {}
     for s, n in zip(sessions, noises):
         if s.get("study") and n.axes:
@@ -116,18 +115,18 @@ def comparison_replay(sessions: list[dict], noises: list[Noise], pooled_fn) -> d
     if not by_sensor:
         return None
     grouped = [(sensor, n) for sensor, group in by_sensor.items() for n in group]
-    pool = pooled_fn(noise_table([n for _, n in grouped], [sensor for sensor, _ in grouped]))
+    pooled = pool([n for _, n in grouped], [sensor for sensor, _ in grouped])
     rows = []
     for sensor in study.SENSORS:
         paper = pooled_paper(by_sensor.get(sensor, []))
-        rows += [row(sensor, axis, term, pool[(sensor, axis, term)], paper.get((axis, term)))
-                 for axis in study.AXES.values() for term in TERMS if (sensor, axis, term) in pool]  # fmt: skip
+        rows += [row(sensor, axis, term, pooled[(sensor, axis, term)], paper.get((axis, term)))
+                 for axis in study.AXES.values() for term in TERMS if (sensor, axis, term) in pooled]  # fmt: skip
     return {
         "citation": study.citation(),
         "sessions": {sensor: [n.session for n in group] for sensor, group in by_sensor.items()},
         "rows": rows,
-        "conclusions": [check(c, pool, sessions) for c in study.CONCLUSIONS],
-        "errata": errata(pool),
+        "conclusions": [check(c, pooled, sessions) for c in study.CONCLUSIONS],
+        "errata": errata(pooled),
     }
 
 
@@ -218,17 +217,16 @@ def errata(pool: dict) -> dict:
     return {"entries": study.ERRATA, "rows": rows}
 
 
-def comparison_section(sessions: list[dict], noises: list[Noise], curves: dict, pooled_fn) -> dict | None:
+def comparison_section(sessions: list[dict], noises: list[Noise], curves: dict, pool) -> dict | None:
     """The comparison page's replay context with its Fig. 2 (first session of each study sensor), or None.
 
     ``curves`` is the comparison's axis -> [(sensor, session, tau_s, adev)].
     """
-    section = comparison_replay(sessions, noises, pooled_fn)
+    section = comparison_replay(sessions, noises, pool)
     if section is None:
         return None
     from allanflow import plots
     from allanflow.fit import model_adev
-    from allanflow.report import data_uri
 
     noise_of = {n.session: n for n in noises}
     shown = [ids[0] for sensor in study.SENSORS if (ids := section["sessions"].get(sensor))]
@@ -241,7 +239,7 @@ def comparison_section(sessions: list[dict], noises: list[Noise], curves: dict, 
                 if session == sid and axis in noise_of[sid].axes:
                     fitted = {t: c.value for t, c in noise_of[sid].axes[axis].items()}
                     lines.append((sensor, axis, tau, dev, model_adev(tau, fitted), model_adev(tau, reference[axis])))
-    section["figure"] = data_uri(plots.study_fig2(lines)) if lines else None
+    section["figure"] = plots.data_uri(plots.study_fig2(lines)) if lines else None
     section["figure_sessions"] = shown
     return section
 

@@ -6,7 +6,6 @@ autoescaping; figures are PNG data URIs.
 
 from __future__ import annotations
 
-import base64
 import math
 from pathlib import Path
 
@@ -47,10 +46,6 @@ def fmt_number(value, digits: int = 3) -> str:
     if isinstance(value, float):
         return f"{value:.{digits}g}"
     return str(value)
-
-
-def data_uri(png: bytes) -> str:
-    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
 def coefficient_rows(noise: Noise, sensor: dict | None = None) -> list[dict]:
@@ -116,19 +111,19 @@ def figures(samples: pl.DataFrame, qc: QC, allan: pl.DataFrame, noise: Noise) ->
         nominal = 1.0 / qc.rate_hz if qc.rate_hz else None
         t = samples["t"].to_numpy()  # read once: a long record's time column is large
         cuts = [(c.t_start_s, c.t_stop_s) for c in trim.cuts] if trim else []
-        out["timeseries"] = data_uri(plots.timeseries(samples, t, cut, kept, gap_times(t, nominal), cuts))
+        out["timeseries"] = plots.data_uri(plots.timeseries(samples, t, cut, kept, gap_times(t, nominal), cuts))
     if trim:  # the plot reads the evidence as the JSON file holds it
-        out["warmup"] = data_uri(plots.warmup(trim.warmup_evidence.to_json(), trim.warmup_s, offset))
+        out["warmup"] = plots.data_uri(plots.warmup(trim.warmup_evidence.to_json(), trim.warmup_s, offset))
     # the plots read the fitted terms as plain {term: {value, lo, hi, ...}} per axis
     fitted = {axis: {t: c.to_json() for t, c in terms.items()} for axis, terms in noise.axes.items()}
     if allan.height:
         excluded = {a: q.get("excluded", []) for a, q in (noise.fit_quality or {}).items()}
-        out["adev"] = data_uri(plots.adev_panels(allan, fitted, model_adev, term_adev, excluded))
+        out["adev"] = plots.data_uri(plots.adev_panels(allan, fitted, model_adev, term_adev, excluded))
         if noise.axes:
-            out["residuals"] = data_uri(plots.residuals(allan, fitted, model_adev))
+            out["residuals"] = plots.data_uri(plots.residuals(allan, fitted, model_adev))
     temperature = (trim.temperature if trim else None) or {}
     if temperature.get("block_means"):
-        out["temperature"] = data_uri(
+        out["temperature"] = plots.data_uri(
             plots.bias_vs_temperature(temperature["block_means"], temperature["coefficients"])
         )
     return out
