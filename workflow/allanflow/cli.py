@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import traceback
 
@@ -82,6 +83,12 @@ def cmd_compare(a) -> None:
     from allanflow import compare
 
     compare.run_from_inputs(a.inputs, a.html, a.csv)
+
+
+def cmd_worker(a) -> None:
+    from allanflow import worker
+
+    worker.serve(a.socket, a.log)
 
 
 def cmd_simulate(a) -> None:
@@ -190,7 +197,7 @@ def remove_partials(args) -> None:
     """Delete the ``.partial`` files of a failed command's outputs (Snakemake removes the outputs)."""
     from pathlib import Path
 
-    if args.command in ("simulate", "validate"):
+    if args.command in ("simulate", "validate", "worker"):
         return
     for name in OUTPUT_ARGS:
         value = getattr(args, name, None)
@@ -269,6 +276,11 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--results", default="results", help="the results folder (default results)")
     s.add_argument("--fail-run-on", choices=FAIL_RUN_ON, help="override the config's fail_run_on")
     s.add_argument("--out", help="also write the summary here (text)")
+    s = sub.add_parser("worker", help="serve the stage commands of a local run from one warm process "
+                       "(started by the workflow; see allanflow.worker)")  # fmt: skip
+    s.set_defaults(func=cmd_worker)
+    s.add_argument("--socket", required=True, help="the Unix socket to listen on")
+    s.add_argument("--log", help="a file for one line per job served")
     s = sub.add_parser("simulate", help="seeded static recordings with given noise terms (or the demo raw/ files)")
     s.set_defaults(func=cmd_simulate)
     s.add_argument("--demo", metavar="DIR", help="write the demo recordings (the study's experiment) into DIR")
@@ -297,9 +309,18 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, forward: bool = True) -> int:
     """Run one command. Exit status: 0 done (a bad input is a failed session, written as such), 2 a
-    config or command-line error (one line), 1 a fault of the machine or a bug (traceback in the log)."""
+    config or command-line error (one line), 1 a fault of the machine or a bug (traceback in the log).
+
+    A stage command of a run with a worker (see :mod:`allanflow.worker`) runs there, in a warm copy of
+    this process; ``forward=False`` is that copy's own call."""
+    if forward and os.environ.get("ALLANFLOW_WORKER"):
+        from allanflow.worker import forward as run_in_worker
+
+        code = run_in_worker(sys.argv[1:] if argv is None else argv)
+        if code is not None:
+            return code
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     args = parser().parse_args(argv)
     from allanflow.errors import ConfigError, InputError

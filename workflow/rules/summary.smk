@@ -8,6 +8,7 @@ def session_sensors():
 
 
 onsuccess:
+    end_worker()
     code = finish("results", SESSIONS, CONFIG["fail_run_on"], session_sensors())
     if code:
         sys.exit(code)
@@ -15,4 +16,5 @@ onsuccess:
 
 onerror:
     # a job crashed (a bug or the machine): show what did complete; the run fails anyway
+    end_worker()
     finish("results", SESSIONS, "never", session_sensors())

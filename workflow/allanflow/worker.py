@@ -1,0 +1,346 @@
+"""A persistent worker for local runs: the stages' imports paid once per run, not once per job.
+
+A run of many short sessions is bound by process start-up: every job is a fresh interpreter that imports
+numpy, polars, pyarrow and its stage's pandera, numba, scipy or matplotlib before its first byte of work,
+about as long as the work itself. The worker (``allanflow worker``, started by the workflow's
+``onstart`` handler on a local run) imports every stage once and then serves each stage command a job
+runs: ``allanflow <stage> ...`` connects to it, hands over its argument list, working folder,
+environment and its three standard streams, and the worker forks a child that runs the command exactly
+as the process itself would (the same :func:`allanflow.cli.main`, the same files, the same exit
+status, the traceback in the job's log). The child is a copy of the warm process, so a job costs its
+work; it is also a separate process, so a crash, a leak or a global setting of one job never reaches
+another.
+
+The job's own process waits for the child's exit status and forwards the signals it gets (Snakemake's
+SIGTERM on Ctrl-C); a child whose job process has gone (killed with SIGKILL) terminates itself. Where
+no worker answers, or one that runs other code, the command runs in its own process as always: the
+worker only ever saves time.
+
+Not used on a cluster (each job runs on its own node) or with ``--use-conda`` (the jobs' environment
+is not the worker's): see ``workflow/rules/worker.smk``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import socket
+import struct
+import sys
+import threading
+import time
+
+ENV = "ALLANFLOW_WORKER"  # the socket's path, in the environment of every job of the run
+COMMANDS = ("ingest", "checks", "trim", "allan", "fit", "export", "report", "compare")
+# what the stage commands import, loaded before the first fork (the stages import their heavy
+# dependencies inside functions, so importing the modules alone would leave most of the cost)
+PRELOAD = (
+    "allanflow.cli",
+    "allanflow.ingest",
+    "allanflow.checks",
+    "allanflow.trim",
+    "allanflow.allan",
+    "allanflow.fit",
+    "allanflow.exports",
+    "allanflow.report",
+    "allanflow.compare",
+    "allanflow.schemas",
+    "allanflow._kernels",
+    "scipy.optimize",
+    "matplotlib.backends.backend_agg",
+    "jinja2",
+)
+# the BLAS libraries read their thread counts at load time; a job's own process gets them from
+# Snakemake (the rule's threads, 1 for every stage that uses BLAS)
+BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "GOTO_NUM_THREADS",
+                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")  # fmt: skip
+POLL_S = 0.5
+STOP_WAIT_S = 10.0  # how often the worker looks whether the run that started it is still alive
+
+
+def identity() -> str:
+    """The interpreter and package a process runs: a job is only served by a worker running the same."""
+    import allanflow
+
+    return json.dumps([sys.executable, os.path.dirname(os.path.abspath(allanflow.__file__))])
+
+
+# --- the job's side --------------------------------------------------------------------------------
+
+
+def forward(argv: list[str]) -> int | None:
+    """Run a stage command in the run's worker; its exit status, or None when no worker serves it
+    (none is running, or it runs other code): the caller then runs the command itself."""
+    path = os.environ.get(ENV)
+    if not path or not argv or argv[0] not in COMMANDS:
+        return None
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sock.connect(path)
+        request = {"argv": argv, "cwd": os.getcwd(), "env": dict(os.environ), "identity": identity()}
+        socket.send_fds(sock, [_frame(request)], [0, 1, 2])
+        reply = _read_frame(sock)
+    except OSError:
+        sock.close()
+        return None
+    if not reply or "pid" not in reply:  # refused: another interpreter or package
+        sock.close()
+        return None
+    return _wait_for_child(sock, reply["pid"])
+
+
+def _wait_for_child(sock: socket.socket, pid: int) -> int:
+    """The child's exit status; the signals this process gets are passed on to the child."""
+
+    def pass_on(signum, frame):
+        try:
+            os.kill(pid, signum)
+        except ProcessLookupError:
+            pass
+
+    for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT):
+        signal.signal(signum, pass_on)
+    try:
+        reply = _read_frame(sock)
+    except OSError:
+        reply = None
+    if reply is None or "exit" not in reply:
+        print(f"allanflow: the worker's process {pid} running this job ended without an exit status "
+              "(killed by a signal?)", file=sys.stderr)  # fmt: skip
+        return 1
+    return int(reply["exit"])
+
+
+def _frame(message: dict) -> bytes:
+    body = json.dumps(message).encode()
+    return struct.pack("!I", len(body)) + body
+
+
+def _read_frame(sock: socket.socket) -> dict | None:
+    """One length-prefixed JSON message, or None at the end of the stream."""
+    head = _read_exactly(sock, 4)
+    if head is None:
+        return None
+    body = _read_exactly(sock, struct.unpack("!I", head)[0])
+    return None if body is None else json.loads(body)
+
+
+def _read_exactly(sock: socket.socket, n: int) -> bytes | None:
+    data = b""
+    while len(data) < n:
+        try:
+            chunk = sock.recv(n - len(data))
+        except InterruptedError:
+            continue
+        if not chunk:
+            return None
+        data += chunk
+    return data
+
+
+# --- the worker's side -----------------------------------------------------------------------------
+
+
+def serve(path: str, log_path: str | None = None) -> None:
+    """Import every stage, then fork a child per job connecting to the socket at ``path``, until the
+    process that started the worker ends (or SIGTERM). One line per job goes to ``log_path``: the
+    command, its exit status, CPU seconds and peak RSS of its child."""
+    for name in BLAS_THREADS:
+        os.environ.setdefault(name, "1")
+    warm_up()
+    parent = os.getppid()
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(path)
+    listener.listen(64)
+    log = open(log_path, "a", buffering=1) if log_path else None
+    running: dict[int, tuple[list[str], float]] = {}
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
+    try:
+        while os.getppid() == parent:
+            ready, _, _ = select.select([listener], [], [], POLL_S)
+            if ready:
+                _accept(listener, running)
+            _reap(running, log)
+    finally:
+        listener.close()
+        if os.path.exists(path):
+            os.unlink(path)
+        deadline = time.monotonic() + STOP_WAIT_S  # children still running end with their jobs
+        while running and time.monotonic() < deadline:
+            _reap(running, log)
+            time.sleep(0.05)
+
+
+def warm_up() -> None:
+    """Import what the stage commands use, and load the compiled Allan kernels from numba's cache."""
+    import importlib
+
+    for name in PRELOAD:
+        importlib.import_module(name)
+    from numba.core.registry import cpu_target
+
+    cpu_target.target_context.refresh()  # numba's typing registries: a third of a second per process
+
+
+def _accept(listener: socket.socket, running: dict) -> None:
+    conn, _ = listener.accept()
+    try:
+        messages, fds, _, _ = socket.recv_fds(conn, 1 << 22, 3)
+        request = _parse_request(conn, messages)
+    except (OSError, ValueError):
+        conn.close()
+        return
+    if request is None or len(fds) != 3 or request.get("identity") != identity():
+        for fd in fds:
+            os.close(fd)
+        try:
+            conn.sendall(_frame({"refused": "another interpreter or package"}))
+        except OSError:
+            pass
+        conn.close()
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:
+        listener.close()
+        _run_child(conn, fds, request)  # never returns
+    for fd in fds:
+        os.close(fd)
+    conn.close()
+    running[pid] = (request["argv"], time.monotonic())
+
+
+def _parse_request(conn: socket.socket, first: bytes) -> dict | None:
+    """The request whose first bytes came with the file descriptors (a long environment may need more reads)."""
+    if len(first) < 4:
+        return None
+    size = struct.unpack("!I", first[:4])[0]
+    body = first[4:]
+    if len(body) < size:
+        rest = _read_exactly(conn, size - len(body))
+        if rest is None:
+            return None
+        body += rest
+    return json.loads(body)
+
+
+def _run_child(conn: socket.socket, fds: list[int], request: dict) -> None:
+    """In the forked child: become the job's process (its streams, folder, environment, arguments),
+    run the command and send back its exit status."""
+    code = 1
+    done = threading.Event()  # set once the exit status is on its way: the job's process may then go
+    try:
+        for target, fd in enumerate(fds):
+            os.dup2(fd, target)
+            os.close(fd)
+        os.chdir(request["cwd"])
+        os.environ.clear()
+        os.environ.update(request["env"])
+        for signum in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):
+            signal.signal(signum, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.argv = ["allanflow", *request["argv"]]
+        conn.sendall(_frame({"pid": os.getpid()}))
+        threading.Thread(target=_end_with_job, args=(conn, done), daemon=True).start()
+        from allanflow import cli
+
+        code = cli.main(request["argv"], forward=False)
+    except SystemExit as stop:  # argparse: --help, or a bad option (its message is on stderr)
+        code = stop.code if isinstance(stop.code, int) else (0 if stop.code is None else 1)
+    except BaseException:
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            done.set()
+            conn.sendall(_frame({"exit": code}))
+        except BaseException:
+            pass
+        os._exit(code)
+
+
+def _end_with_job(conn: socket.socket, done: threading.Event) -> None:
+    """Terminate this child when the job's process goes away before its end (its end of the socket
+    closes: killed with SIGKILL, which it cannot pass on)."""
+    try:
+        while conn.recv(1):
+            pass
+    except OSError:
+        pass
+    if not done.is_set():
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _reap(running: dict, log) -> None:
+    """Collect the children that have ended, one log line each."""
+    while running:
+        pid, status, usage = os.wait4(-1, os.WNOHANG)
+        if pid == 0:
+            return
+        argv, started = running.pop(pid, ([], time.monotonic()))
+        if log:
+            log.write(f"{' '.join(argv[:1])}\t{_session(argv)}\texit {os.waitstatus_to_exitcode(status)}\t"
+                      f"{time.monotonic() - started:.2f} s\tcpu {usage.ru_utime + usage.ru_stime:.2f} s\t"
+                      f"peak RSS {usage.ru_maxrss / 1024:.0f} MB\n")  # fmt: skip
+
+
+def _session(argv: list[str]) -> str:
+    """The session a job's command line names (its first results/<session>/ path), for the log."""
+    for arg in argv:
+        value = arg.split("=", 1)[-1]
+        if value.startswith("results/"):
+            return value.split("/")[1]
+    return ""
+
+
+# --- the run's side (called from the workflow's onstart / onsuccess / onerror handlers) -----------
+
+
+class Worker:
+    """A started worker: its process, socket folder and log."""
+
+    def __init__(self, process, folder: str) -> None:
+        self.process, self.folder = process, folder
+
+
+def start(log_path: str) -> Worker | None:
+    """Start ``allanflow worker`` (the executable the jobs run) and point this process' environment,
+    which every job inherits, to its socket. Returns immediately: jobs that start before the worker
+    has finished its imports run in their own processes. None when no ``allanflow`` is on the PATH."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    executable = shutil.which("allanflow")
+    if executable is None:
+        return None
+    folder = tempfile.mkdtemp(prefix="allanflow-worker-")  # private (0700): only this user connects
+    path = os.path.join(folder, "socket")
+    os.makedirs(os.path.dirname(log_path) or ".", exist_ok=True)
+    process = subprocess.Popen([executable, "worker", f"--socket={path}", f"--log={log_path}"],
+                               stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)  # fmt: skip
+    os.environ[ENV] = path
+    return Worker(process, folder)
+
+
+def stop(worker: Worker | None) -> None:
+    """End the worker (it lets the children still running finish) and remove its socket folder."""
+    import shutil
+    import subprocess
+
+    os.environ.pop(ENV, None)
+    if worker is None:
+        return
+    worker.process.terminate()
+    try:
+        worker.process.wait(timeout=STOP_WAIT_S + 5)
+    except subprocess.TimeoutExpired:
+        worker.process.kill()
+        worker.process.wait()
+    shutil.rmtree(worker.folder, ignore_errors=True)
