@@ -16,6 +16,7 @@ Also: ``paper`` (the study's least squares on the deviation, with its own conver
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -332,20 +333,56 @@ def _nnls_weighted_batch(basis: np.ndarray, b: np.ndarray, sigma: np.ndarray) ->
     gram = np.matmul(a.transpose(0, 2, 1), a)
     rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
     n_batch, p = rhs.shape
-    x_best, f_best = np.zeros((n_batch, p)), np.zeros(n_batch)  # x = 0: objective x'Gx - 2 rhs'x = 0
-    for mask in range(1, 2**p):
-        face = [i for i in range(p) if mask >> i & 1]
-        g, c = gram[:, face][:, :, face], rhs[:, face, None]
+    faces = _faces(p)
+    solved, value = _solve_faces(gram, rhs, faces)
+    # the lowest feasible face, below x = 0 (objective 0); of equal optima the first face in mask order
+    value = np.where(np.isnan(value), np.inf, value)
+    first = np.argmin(value, axis=0)
+    first[value[first, np.arange(n_batch)] >= 0] = -1
+    x_best = np.zeros((n_batch, p))
+    for k in np.unique(first[first >= 0]):
+        rows = first == k
+        x_best[np.ix_(rows, faces[k])] = solved[k][rows]
+    return x_best / scale
+
+
+@functools.cache
+def _faces(p: int) -> tuple[list[int], ...]:
+    """The faces of the non-negative orthant of R^p (the columns left free), by bit mask 1 .. 2^p - 1."""
+    return tuple([i for i in range(p) if mask >> i & 1] for mask in range(1, 2**p))
+
+
+def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]) -> tuple[list, np.ndarray]:
+    """Per face, the minimiser (B, len(face)) of each problem's normal equations on it, and the
+    objective x'Gx - 2 rhs'x there (faces, B), +inf where the minimiser leaves the orthant.
+
+    The faces of one size are solved in one call (LAPACK solves each matrix of a stack on its own, so
+    this gives the same numbers as a call per face); a size where some matrix is singular goes face by
+    face, and a face where one is, by pseudo-inverse."""
+    n_batch = rhs.shape[0]
+    solved: list = [None] * len(faces)
+    value = np.empty((len(faces), n_batch))
+    for size in range(1, gram.shape[1] + 1):
+        which = [k for k, face in enumerate(faces) if len(face) == size]
+        g = np.concatenate([gram[:, faces[k]][:, :, faces[k]] for k in which])
+        c = np.concatenate([rhs[:, faces[k], None] for k in which])
         try:
             x = np.linalg.solve(g, c)[:, :, 0]
-        except np.linalg.LinAlgError:  # a face whose columns are dependent in some problem
-            x = np.matmul(np.linalg.pinv(g), c)[:, :, 0]
+        except np.linalg.LinAlgError:
+            x = np.concatenate([_solve_face(gram[:, faces[k]][:, :, faces[k]], rhs[:, faces[k], None]) for k in which])
         f = -np.sum(c[:, :, 0] * x, axis=1)  # at the face's minimiser x'Gx = rhs'x
-        better = np.all(x > 0, axis=1) & (f < f_best)
-        x_best[better] = 0.0
-        x_best[np.ix_(better, face)] = x[better]
-        f_best[better] = f[better]
-    return x_best / scale
+        f[~np.all(x > 0, axis=1)] = np.inf
+        value[which] = f.reshape(len(which), n_batch)
+        for k, part in zip(which, np.split(x, len(which))):
+            solved[k] = part
+    return solved, value
+
+
+def _solve_face(g: np.ndarray, c: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(g, c)[:, :, 0]
+    except np.linalg.LinAlgError:  # a face whose columns are dependent in some problem
+        return np.matmul(np.linalg.pinv(g), c)[:, :, 0]
 
 
 PAPER_POWERS = (-1.0, -0.5, 0.0, 0.5, 1.0)
