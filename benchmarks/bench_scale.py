@@ -3,7 +3,10 @@
 Generates the workload with the simulator's noise model, writes it as mpu6050-serial logs (raw counts,
 the csv-header dialect), builds a project in --dir (a copy of this workflow plus a config), runs
 ``snakemake --cores 2`` with the default profile and prints, per stage, the summed wall time and the
-largest peak RSS of any of its jobs (from the rules' ``benchmark:`` files), then the total wall time.
+largest peak RSS of any of its jobs (from the rules' ``benchmark:`` files), then the total wall time, the
+CPU seconds of the whole run and the machine (cores, load average before and after: a shared machine's
+load slows every figure). A job served by the run's worker (allanflow.worker) is measured by the
+worker's line for it in results/logs/worker.log (its benchmark file sees only the job's waiting process).
 
     python benchmarks/bench_scale.py large [--hours 24] [--rate-hz 1000]   # one 24 h x 1 kHz session
     python benchmarks/bench_scale.py many [--sessions 100] [--hours 2] [--rate-hz 100]
@@ -15,6 +18,7 @@ Not part of the test suite: the large run needs ~10 GB of disk and several minut
 from __future__ import annotations
 
 import argparse
+import resource
 import shutil
 import subprocess
 import sys
@@ -28,8 +32,11 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "workflow"))
 
+sys.path.insert(0, str(REPO / "benchmarks"))
+
 from allanflow.simulate import PROFILES, noise_series  # noqa: E402
 from allanflow.units import MPU6050_ACCEL_LSB_PER_G, MPU6050_GYRO_LSB_PER_DPS, STANDARD_GRAVITY  # noqa: E402
+from harness import machine_line  # noqa: E402
 
 HEADER = ["sample", "time_ms", "dt_ms", "ax_raw", "ay_raw", "az_raw", "temp_raw", "gx_raw", "gy_raw", "gz_raw"]
 STAGES = ("ingest", "checks", "trim", "allan", "fit", "report", "compare")
@@ -89,35 +96,61 @@ def make_project(folder: Path, sessions: dict[str, Path]) -> Path:
     return folder
 
 
-def run_snakemake(project: Path, *args: str) -> float:
+def run_snakemake(project: Path, *args: str) -> tuple[float, float]:
+    """Wall seconds and CPU seconds (user + system, every process of the run) of one Snakemake run."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(["snakemake", "--workflow-profile", "profiles/default", *args], cwd=project, check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def worker_jobs(project: Path) -> dict[tuple[str, str], dict]:
+    """Per (stage, session) served by the worker: its CPU seconds and peak RSS (MB), from its log."""
+    log = project / "results" / "logs" / "worker.log"
+    jobs = {}
+    for line in log.read_text().splitlines() if log.exists() else []:
+        stage, session, _, _, cpu, rss = line.split("\t")
+        jobs[(stage, session)] = {"cpu_s": float(cpu.split()[1]), "max_rss_mb": float(rss.split()[2])}
+    return jobs
 
 
 def stage_table(project: Path) -> pl.DataFrame:
-    """Per stage: jobs, summed wall time (s) and the largest peak RSS (MB) of its jobs."""
+    """Per stage: jobs, summed wall time and CPU time (s) and the largest peak RSS (MB) of its jobs."""
+    served = worker_jobs(project)
     rows = []
     for stage in STAGES:
         for tsv in sorted((project / "results" / "benchmarks" / stage).glob("*.tsv")):
             row = pl.read_csv(tsv, separator="\t").row(0, named=True)
-            rows.append({"stage": stage, "s": float(row["s"]), "max_rss_mb": float(row["max_rss"] or 0.0)})
+            job = served.get((stage, "comparison" if stage == "compare" else tsv.stem))
+            if stage == "compare" and tsv.stem == "inputs":
+                job = None
+            cpu, rss = (job["cpu_s"], job["max_rss_mb"]) if job else (row["cpu_time"], row["max_rss"])
+            rows.append({"stage": stage, "s": float(row["s"]), "cpu_s": float(cpu or 0.0),
+                         "max_rss_mb": float(rss or 0.0)})  # fmt: skip
     frame = pl.DataFrame(rows)
     return (
         frame.group_by("stage", maintain_order=True)
-        .agg(pl.len().alias("jobs"), pl.col("s").sum().alias("wall_s"), pl.col("max_rss_mb").max())
+        .agg(
+            pl.len().alias("jobs"), pl.col("s").sum().alias("wall_s"), pl.col("cpu_s").sum(), pl.col("max_rss_mb").max()
+        )
         .sort(pl.col("stage").replace_strict(list(STAGES), list(range(len(STAGES)))))
     )
 
 
-def report(title: str, project: Path, total_s: float) -> None:
+def report(title: str, project: Path, total: tuple[float, float], machine_before: str) -> None:
+    wall, cpu = total
     print(title)
     for row in stage_table(project).iter_rows(named=True):
-        print(
-            f"  {row['stage']:8s} {row['jobs']:4d} jobs  {row['wall_s']:8.1f} s  peak RSS {row['max_rss_mb']:7.0f} MB"
-        )
-    print(f"  total wall time {total_s:.1f} s ({total_s / 60:.1f} min) with --cores 2")
+        print(f"  {row['stage']:8s} {row['jobs']:4d} jobs  {row['wall_s']:8.1f} s  cpu {row['cpu_s']:7.1f} s"
+              f"  peak RSS {row['max_rss_mb']:7.0f} MB")  # fmt: skip
+    served = len(worker_jobs(project))
+    print(f"  jobs served by the worker: {served}" if served else "  no worker (every job its own process)")
+    print(f"  total wall time {wall:.1f} s ({wall / 60:.1f} min) with --cores 2; CPU of the whole run {cpu:.1f} s")
+    print(f"  before: {machine_before}")
+    print(f"  after:  {machine_line()}")
     pages = sorted((project / "results").glob("*/report.html"))
     print(f"  largest HTML page {max(p.stat().st_size for p in pages) / 1e6:.2f} MB")
 
@@ -140,9 +173,10 @@ def main() -> None:
             size = write_log(log, hours, rate, seed=1)
             print(f"wrote {log} ({size / 1e9:.2f} GB) in {time.perf_counter() - start:.0f} s")
         project = make_project(args.dir / "large", {"large": log})
+        machine = machine_line()
         total = run_snakemake(project, "--cores", "2")
         report(f"one session, {hours:g} h at {rate:g} Hz, 6 channels ({log.stat().st_size / 1e9:.2f} GB of text)",
-               project, total)  # fmt: skip
+               project, total, machine)  # fmt: skip
     elif args.workload == "many":
         count, hours, rate = args.sessions or 100, args.hours or 2.0, args.rate_hz or 100.0
         logs = {}
@@ -151,15 +185,16 @@ def main() -> None:
             if not logs[f"s{i:03d}"].exists():
                 write_log(logs[f"s{i:03d}"], hours, rate, seed=100 + i)
         project = make_project(args.dir / "many", logs)
+        machine = machine_line()
         total = run_snakemake(project, "--cores", "2")
-        report(f"{count} sessions of {hours:g} h at {rate:g} Hz", project, total)
+        report(f"{count} sessions of {hours:g} h at {rate:g} Hz", project, total, machine)
     else:
         count = args.sessions or 1000
         log = data / "tiny.log"
         if not log.exists():
             write_log(log, 0.05, 10.0, seed=1)
         project = make_project(args.dir / "dag", {f"s{i:04d}": log for i in range(count)})
-        total = run_snakemake(project, "-n", "--cores", "2")
+        total, _ = run_snakemake(project, "-n", "--cores", "2")
         print(f"DAG of {count} sessions ({count * 6 + 1} jobs) built by snakemake -n in {total:.1f} s")
 
 

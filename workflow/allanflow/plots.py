@@ -19,6 +19,9 @@ OKABE_ITO = ["#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "
 TERM_STYLE = {"Q": ":", "N": "--", "B": "-.", "K": (0, (5, 1, 1, 1)), "R": (0, (1, 3))}
 UNIT = {"a": "m/s²", "g": "rad/s", "t": "°C"}
 MAX_COLUMNS = 1000  # points per plotted series: min/max per pixel column of a ~1000 px wide figure
+# where matplotlib would place a panel's title (nothing sits above the panels), given: placing it itself
+# measures every tick label of the panel once more at each draw
+TITLE_Y = 1.0
 
 matplotlib.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3, "svg.hashsalt": "allanflow"})
 
@@ -142,7 +145,7 @@ def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, exclud
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_ylim(*ylim)
-        ax.set_title(axis)
+        ax.set_title(axis, y=TITLE_Y)
         ax.set_xlabel("τ [s]")
         ax.set_ylabel(f"σ(τ) [{UNIT[axis[0]]}]")
     for k in range(len(axes_names), rows * cols):
@@ -221,7 +224,7 @@ def bias_vs_temperature(block_means: dict[str, list], coefficients: dict[str, di
             ax.fill_between(x, c["lo"] * (x - centre), c["hi"] * (x - centre), color="#999999", alpha=0.3, lw=0)
             ax.plot(x, c["value"] * (x - centre), color="black", lw=1, label=f"{c['value']:.3g} {c['unit']}")
             ax.legend(fontsize=6, loc="upper left")
-        ax.set_title(axis)
+        ax.set_title(axis, y=TITLE_Y)
         ax.set_xlabel("temperature [°C]")
         ax.set_ylabel(f"bias − mean [{UNIT[axis[0]]}]")
     for k in range(len(names), rows * cols):
@@ -256,7 +259,7 @@ def overlay(curves: dict[str, list[tuple[str, str, np.ndarray, np.ndarray]]], se
                 ax.loglog(tau, dev, ls=styles[idx % 4], color=color, lw=1.0, label=f"{sensor}: {session}")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_title(axis)
+        ax.set_title(axis, y=TITLE_Y)
         ax.set_xlabel("τ [s]")
         ax.set_ylabel(f"σ(τ) [{UNIT[axis[0]]}]")
         if len(ax.get_legend_handles_labels()[1]) <= 12:

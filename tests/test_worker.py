@@ -1,0 +1,127 @@
+"""The run's worker: a served stage command behaves as its own process would (outputs, exit status,
+traceback), bad connections fall back to a process of its own, and a job killed from outside takes its
+child with it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import time
+
+import pytest
+from allanflow import worker
+from allanflow.fit import write_failed
+
+SETTINGS = {"session": "s1", "sensor_id": "mpu", "export": {}, "rostopic": "/imu0",
+            "sensor": {"format": "mpu6050-serial", "accel_range_g": 2, "gyro_range_dps": 250}}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    """A running worker: (its socket, its log, its process id)."""
+    folder = tmp_path_factory.mktemp("worker")
+    saved = os.environ.get(worker.ENV)
+    started = worker.start(str(folder / "worker.log"))
+    path = os.environ[worker.ENV]
+    deadline = time.monotonic() + 120
+    while not os.path.exists(path) and time.monotonic() < deadline and started.process.poll() is None:
+        time.sleep(0.2)
+    assert os.path.exists(path), "the worker did not come up"
+    yield path, folder / "worker.log", started.process.pid
+    worker.stop(started)
+    if saved is not None:
+        os.environ[worker.ENV] = saved
+    assert not os.path.exists(path)
+
+
+def allanflow(args: list[str], cwd, socket_path: str | None, **kwargs) -> subprocess.Popen:
+    env = {k: v for k, v in os.environ.items() if k != worker.ENV}
+    if socket_path:
+        env[worker.ENV] = socket_path
+    return subprocess.Popen(["allanflow", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kwargs)  # fmt: skip
+
+
+def export_args(folder) -> list[str]:
+    write_failed(SETTINGS, "no Allan deviation to fit", str(folder / "noise.json"))
+    (folder / "qc.json").write_text(json.dumps({"status": "fail"}))
+    return ["export", "--noise=noise.json", "--qc=qc.json", f"--settings={json.dumps(SETTINGS)}", "--out-dir=."]
+
+
+def log_lines(log) -> list[str]:
+    return log.read_text().splitlines() if log.exists() else []
+
+
+def wait_for_line(log, count: int) -> list[str]:
+    deadline = time.monotonic() + 30
+    while len(log_lines(log)) < count and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return log_lines(log)
+
+
+def test_a_served_command_writes_what_its_own_process_writes(served, tmp_path):
+    path, log, _ = served
+    results = {}
+    for name, socket_path in (("alone", None), ("served", path)):
+        folder = tmp_path / name
+        folder.mkdir()
+        before = len(log_lines(log))
+        job = allanflow(export_args(folder), folder, socket_path)
+        out, err = job.communicate(timeout=120)
+        assert job.returncode == 0, err
+        files = {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+        results[name] = (files, err)
+        served_lines = wait_for_line(log, before + 1)[before:] if socket_path else []
+        assert len(served_lines) == (1 if socket_path else 0)
+    assert results["served"] == results["alone"]
+    assert results["served"][1].startswith("INFO allanflow: export:")
+
+
+def test_a_bug_in_a_served_job_fails_it_with_its_traceback(served, tmp_path):
+    path, log, _ = served
+    before = len(log_lines(log))
+    args = [*export_args(tmp_path)[:1], "--noise=missing.json", *export_args(tmp_path)[2:]]
+    job = allanflow(args, tmp_path, path)
+    _, err = job.communicate(timeout=120)
+    assert job.returncode == 1
+    assert "Traceback" in err and "FileNotFoundError" in err and "not a problem of the input" in err
+    assert "\texit 1\t" in wait_for_line(log, before + 1)[-1]
+
+
+def test_without_a_worker_the_command_runs_in_its_own_process(tmp_path):
+    job = allanflow(export_args(tmp_path), tmp_path, str(tmp_path / "no-such-socket"))
+    _, err = job.communicate(timeout=120)
+    assert job.returncode == 0, err
+    assert (tmp_path / "kalibr_imu.yaml").is_file()
+
+
+def test_a_worker_of_another_package_refuses_the_job(served):
+    path, _, _ = served
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+        sock.connect(path)
+        request = {"argv": ["export"], "cwd": "/", "env": {}, "identity": "another package"}
+        socket.send_fds(sock, [worker._frame(request)], [0, 1, 2])
+        assert "refused" in worker._read_frame(sock)
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
+def test_a_job_stopped_from_outside_stops_its_child(served, tmp_path, how):
+    path, log, pid = served
+    fifo = tmp_path / "inputs.json"
+    os.mkfifo(fifo)  # the comparison blocks opening it: a job that runs until it is stopped
+    before = len(log_lines(log))
+    job = allanflow(["compare", f"--inputs={fifo}", "--html=c.html", "--csv=c.csv"], tmp_path, path)
+    children = f"/proc/{pid}/task/{pid}/children"
+    deadline = time.monotonic() + 60
+    while not open(children).read().split() and time.monotonic() < deadline:
+        time.sleep(0.1)  # until the worker has forked the job's child
+    assert open(children).read().split()
+    time.sleep(0.5)  # and the job's process has its pid to pass signals on to
+    job.send_signal(how)
+    job.communicate(timeout=60)
+    assert job.returncode != 0
+    line = wait_for_line(log, before + 1)[-1]
+    assert line.startswith("compare") and f"\texit -{int(signal.SIGTERM)}\t" in line
