@@ -102,11 +102,11 @@ class PointFit:
     rate_hz: float
     n_samples: int
 
-    @property
+    @functools.cached_property
     def basis(self) -> np.ndarray:
         return design(self.tau)
 
-    @property
+    @functools.cached_property
     def model(self) -> np.ndarray:
         return self.basis @ self.theta
 
@@ -362,10 +362,10 @@ def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]
     n_batch = rhs.shape[0]
     solved: list = [None] * len(faces)
     value = np.empty((len(faces), n_batch))
-    for size in range(1, gram.shape[1] + 1):
-        which = [k for k, face in enumerate(faces) if len(face) == size]
-        g = np.concatenate([gram[:, faces[k]][:, :, faces[k]] for k in which])
-        c = np.concatenate([rhs[:, faces[k], None] for k in which])
+    for which, index in _faces_by_size(gram.shape[1]):
+        size = index.shape[1]
+        g = gram[:, index[:, :, None], index[:, None, :]].transpose(1, 0, 2, 3).reshape(-1, size, size)
+        c = rhs[:, index].transpose(1, 0, 2).reshape(-1, size, 1)
         try:
             x = np.linalg.solve(g, c)[:, :, 0]
         except np.linalg.LinAlgError:
@@ -373,9 +373,21 @@ def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]
         f = -np.sum(c[:, :, 0] * x, axis=1)  # at the face's minimiser x'Gx = rhs'x
         f[~np.all(x > 0, axis=1)] = np.inf
         value[which] = f.reshape(len(which), n_batch)
-        for k, part in zip(which, np.split(x, len(which))):
-            solved[k] = part
+        x = x.reshape(len(which), n_batch, size)
+        for i, k in enumerate(which):
+            solved[k] = x[i]
     return solved, value
+
+
+@functools.cache
+def _faces_by_size(p: int) -> tuple[tuple[list[int], np.ndarray], ...]:
+    """The faces of each size: their positions in _faces(p) and their columns (faces, size)."""
+    faces = _faces(p)
+    groups = []
+    for size in range(1, p + 1):
+        which = [k for k, face in enumerate(faces) if len(face) == size]
+        groups.append((which, np.array([faces[k] for k in which])))
+    return tuple(groups)
 
 
 def _solve_face(g: np.ndarray, c: np.ndarray) -> np.ndarray:

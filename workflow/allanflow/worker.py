@@ -38,9 +38,13 @@ COMMANDS = ("ingest", "checks", "trim", "allan", "fit", "export", "report", "com
 # dependencies inside functions, so importing the modules alone would leave most of the cost)
 PRELOAD = (
     "allanflow.cli",
+    "allanflow.summary",
+    "allanflow.io",
     "allanflow.ingest",
     "allanflow.checks",
     "allanflow.trim",
+    "allanflow.static",
+    "allanflow.temperature",
     "allanflow.allan",
     "allanflow.fit",
     "allanflow.exports",
@@ -48,9 +52,18 @@ PRELOAD = (
     "allanflow.compare",
     "allanflow.schemas",
     "allanflow._kernels",
+    "pyarrow.parquet",
+    "pandera.backends.polars.base",  # what pandera imports at its first validation of a polars frame
+    "pandera.backends.polars.builtin_checks",
+    "pandera.backends.polars.checks",
+    "pandera.backends.polars.components",
+    "pandera.backends.polars.container",
+    "pandera.backends.register_checks",
     "scipy.optimize",
     "matplotlib.backends.backend_agg",
     "jinja2",
+    "encodings.unicode_escape",
+    "multiprocessing.synchronize",  # what numba's threading layer imports (it starts in the child)
 )
 # the BLAS libraries read their thread counts at load time; a job's own process gets them from
 # Snakemake (the rule's threads, 1 for every stage that uses BLAS)
@@ -174,11 +187,16 @@ def serve(path: str, log_path: str | None = None) -> None:
 
 
 def warm_up() -> None:
-    """Import what the stage commands use, and load the compiled Allan kernels from numba's cache."""
+    """Import what the stage commands use and set up numba's typing once. Nothing here may start a
+    thread pool (numba's parallel kernels, polars' or pyarrow's compute): a forked child would inherit
+    the pool's state without its threads; the children load the kernels from numba's cache themselves."""
     import importlib
 
     for name in PRELOAD:
         importlib.import_module(name)
+    from PIL import Image
+
+    Image.init()  # the image plugins, which the first savefig loads
     from numba.core.registry import cpu_target
 
     cpu_target.target_context.refresh()  # numba's typing registries: a third of a second per process
