@@ -171,3 +171,10 @@ def test_every_check_a_session_reports_can_be_overridden_by_policy(built):
     assert names and all(re.fullmatch(pattern, name) for name in names), sorted(
         n for n in names if not re.fullmatch(pattern, n)
     )
+
+
+def test_a_local_run_serves_its_later_jobs_from_the_worker(built):
+    # the jobs that start while the worker imports run in their own processes; the comparison comes last
+    lines = (built / "results" / "logs" / "worker.log").read_text().splitlines()
+    assert lines and all("\texit 0\t" in line for line in lines)
+    assert any(line.startswith("compare\tcomparison\t") for line in lines)

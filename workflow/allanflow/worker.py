@@ -32,7 +32,7 @@ import sys
 import threading
 import time
 
-ENV = "ALLANFLOW_WORKER"  # the socket's path, in the environment of every job of the run
+ENV = "ALLANFLOW_WORKER"  # the socket's path, in the environment of every job of the run ("off": none)
 COMMANDS = ("ingest", "checks", "trim", "allan", "fit", "export", "report", "compare")
 # what the stage commands import, loaded before the first fork (the stages import their heavy
 # dependencies inside functions, so importing the modules alone would leave most of the cost)
@@ -87,7 +87,7 @@ def forward(argv: list[str]) -> int | None:
     """Run a stage command in the run's worker; its exit status, or None when no worker serves it
     (none is running, or it runs other code): the caller then runs the command itself."""
     path = os.environ.get(ENV)
-    if not path or not argv or argv[0] not in COMMANDS:
+    if not path or path == "off" or not argv or argv[0] not in COMMANDS:
         return None
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
