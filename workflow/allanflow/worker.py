@@ -70,7 +70,9 @@ PRELOAD = (
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "GOTO_NUM_THREADS",
                 "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")  # fmt: skip
 POLL_S = 0.5
-STOP_WAIT_S = 10.0  # how often the worker looks whether the run that started it is still alive
+STOP_WAIT_S = 10.0
+REPLY_WAIT_S = 60.0  # for the child's pid: a child that starts later finds the job gone and ends
+REQUEST_WAIT_S = 10.0  # for a connected job's request: the worker serves one at a time  # how often the worker looks whether the run that started it is still alive
 
 
 def identity() -> str:
@@ -90,6 +92,7 @@ def forward(argv: list[str]) -> int | None:
     if not path or path == "off" or not argv or argv[0] not in COMMANDS:
         return None
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.settimeout(REPLY_WAIT_S)  # a worker that does not answer is as good as none
     try:
         sock.connect(path)
         request = {"argv": argv, "cwd": os.getcwd(), "env": dict(os.environ), "identity": identity()}
@@ -101,6 +104,7 @@ def forward(argv: list[str]) -> int | None:
     if not reply or "pid" not in reply:  # refused: another interpreter or package
         sock.close()
         return None
+    sock.settimeout(None)  # the job takes as long as it takes
     return _wait_for_child(sock, reply["pid"])
 
 
@@ -204,6 +208,7 @@ def warm_up() -> None:
 
 def _accept(listener: socket.socket, running: dict) -> None:
     conn, _ = listener.accept()
+    conn.settimeout(REQUEST_WAIT_S)
     try:
         messages, fds, _, _ = socket.recv_fds(conn, 1 << 22, 3)
         request = _parse_request(conn, messages)
@@ -251,6 +256,7 @@ def _run_child(conn: socket.socket, fds: list[int], request: dict) -> None:
     code = 1
     done = threading.Event()  # set once the exit status is on its way: the job's process may then go
     try:
+        conn.settimeout(None)
         for target, fd in enumerate(fds):
             os.dup2(fd, target)
             os.close(fd)
