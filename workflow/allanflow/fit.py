@@ -39,15 +39,34 @@ def design(tau: np.ndarray) -> np.ndarray:
     return np.column_stack([3.0 / tau**2, 1.0 / tau, np.full_like(tau, BIAS_FACTOR), tau / 3.0, tau**2 / 2.0])
 
 
-def _weighted_nnls(basis: np.ndarray, avar: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    from scipy.optimize import nnls  # here, so the report (which only draws the model) does not pay for it
+class Weighted:
+    """A basis (n, p) weighted by the points' sigmas and column-scaled, made once for the many
+    non-negative least-squares problems (bootstrap draws, profile points) that share both."""
 
-    a = basis / sigma[:, None]
-    b = avar / sigma
-    scale = np.linalg.norm(a, axis=0)
-    scale[scale == 0] = 1.0
-    theta, _ = nnls(a / scale, b, maxiter=50 * a.shape[1])
-    return theta / scale
+    def __init__(self, basis: np.ndarray, sigma: np.ndarray) -> None:
+        a = basis / sigma[:, None]
+        scale = np.linalg.norm(a, axis=0)
+        scale[scale == 0] = 1.0
+        self.basis, self.sigma, self.scaled, self.scale = basis, sigma, a / scale, scale
+        self._held: dict[int, tuple[list[int], Weighted]] = {}
+
+    def solve(self, avar: np.ndarray) -> np.ndarray:
+        """The non-negative squared coefficients that fit ``avar`` best in the weighted sense."""
+        from scipy.optimize import nnls  # here, so the report (which only draws the model) does not pay for it
+
+        theta, _ = nnls(self.scaled, avar / self.sigma, maxiter=50 * self.scaled.shape[1])
+        return theta / self.scale
+
+    def holding(self, j: int) -> tuple[list[int], Weighted]:
+        """The other columns and their problem, for profiling term j."""
+        if j not in self._held:
+            others = [i for i in range(self.basis.shape[1]) if i != j]
+            self._held[j] = (others, Weighted(self.basis[:, others], self.sigma))
+        return self._held[j]
+
+
+def _weighted_nnls(basis: np.ndarray, avar: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    return Weighted(basis, sigma).solve(avar)
 
 
 def fit_avar(tau: np.ndarray, avar: np.ndarray, edf: np.ndarray) -> np.ndarray:
@@ -109,6 +128,10 @@ class PointFit:
     @functools.cached_property
     def model(self) -> np.ndarray:
         return self.basis @ self.theta
+
+    @functools.cached_property
+    def weighted(self) -> Weighted:
+        return Weighted(self.basis, self.sigma)
 
 
 def point_fit(table: pl.DataFrame) -> PointFit:
@@ -190,39 +213,39 @@ def _wrss(basis: np.ndarray, avar: np.ndarray, sigma: np.ndarray, theta: np.ndar
     return float(np.sum(((basis @ theta - avar) / sigma) ** 2))
 
 
-def _profile_theta(basis, avar, sigma, j: int, value: float) -> np.ndarray:
+def _profile_theta(w: Weighted, avar, j: int, value: float) -> np.ndarray:
     """Best non-negative fit with term j held at ``value`` (the other terms refitted)."""
-    others = [i for i in range(basis.shape[1]) if i != j]
-    rest = _weighted_nnls(basis[:, others], avar - basis[:, j] * value, sigma)
-    theta = np.empty(basis.shape[1])
+    others, rest_problem = w.holding(j)
+    rest = rest_problem.solve(avar - w.basis[:, j] * value)
+    theta = np.empty(w.basis.shape[1])
     theta[others] = rest
     theta[j] = value
     return theta
 
 
-def profile_excess(basis, avar, sigma, j: int, value: float, best: float) -> float:
+def profile_excess(w: Weighted, avar, j: int, value: float, best: float) -> float:
     """Increase of the weighted residual sum of squares when term j is held at ``value``."""
-    return _wrss(basis, avar, sigma, _profile_theta(basis, avar, sigma, j, value)) - best
+    return _wrss(w.basis, avar, w.sigma, _profile_theta(w, avar, j, value)) - best
 
 
-def _profile_bound(basis, avar, sigma, j, theta_hat, best, threshold, upward: bool) -> float:
+def _profile_bound(w: Weighted, avar, j, theta_hat, best, threshold, upward: bool) -> float:
     """The squared coefficient where the profile excess reaches ``threshold`` (bisection in log)."""
     start = theta_hat[j]
-    scale = max(start, 1e-6 * float(np.max(avar) / np.max(basis[:, j])))
+    scale = max(start, 1e-6 * float(np.max(avar) / np.max(w.basis[:, j])))
     if not upward:
-        if start == 0 or profile_excess(basis, avar, sigma, j, 0.0, best) <= threshold:
+        if start == 0 or profile_excess(w, avar, j, 0.0, best) <= threshold:
             return 0.0
         lo, hi = 0.0, start
     else:
         hi = scale * 2
         for _ in range(60):
-            if profile_excess(basis, avar, sigma, j, hi, best) > threshold:
+            if profile_excess(w, avar, j, hi, best) > threshold:
                 break
             hi *= 2
         lo = start
     for _ in range(50):
         mid = 0.5 * (lo + hi)
-        inside = profile_excess(basis, avar, sigma, j, mid, best) <= threshold
+        inside = profile_excess(w, avar, j, mid, best) <= threshold
         if inside == upward:
             lo = mid
         else:
@@ -248,20 +271,20 @@ def profile_intervals(fit: PointFit, ratios: np.ndarray) -> dict[str, dict]:
     A bound is then re-tested in the world at that bound (a Neyman construction): see
     :func:`_retested_bound`.
     """
-    basis, theta, sigma, model = fit.basis, fit.theta, fit.sigma, fit.model
+    basis, theta, sigma, model, w = fit.basis, fit.theta, fit.sigma, fit.model, fit.weighted
     excess = np.empty((len(ratios), len(TERMS)))
     for b, ratio in enumerate(ratios):
         draw = model * ratio
-        best = _wrss(basis, draw, sigma, _weighted_nnls(basis, draw, sigma))
-        excess[b] = [profile_excess(basis, draw, sigma, j, theta[j], best) for j in range(len(TERMS))]
+        best = _wrss(basis, draw, sigma, w.solve(draw))
+        excess[b] = [profile_excess(w, draw, j, theta[j], best) for j in range(len(TERMS))]
     thresholds = np.percentile(excess, 100 * CONFIDENCE, axis=0)
     best = _wrss(basis, fit.avar, sigma, theta)
     dominant = dominant_terms(fit.tau, theta)
     out = {}
     for j, term in enumerate(TERMS):
         identifiable = term in dominant
-        lo = _profile_bound(basis, fit.avar, sigma, j, theta, best, thresholds[j], upward=False)
-        hi = _profile_bound(basis, fit.avar, sigma, j, theta, best, thresholds[j], upward=True)
+        lo = _profile_bound(w, fit.avar, j, theta, best, thresholds[j], upward=False)
+        hi = _profile_bound(w, fit.avar, j, theta, best, thresholds[j], upward=True)
         hi = _retested_bound(fit, ratios, j, best, thresholds[j], hi, upward=True)
         if identifiable and lo > 0:
             lo = _retested_bound(fit, ratios, j, best, thresholds[j], lo, upward=False)
@@ -291,12 +314,12 @@ def _retested_bound(fit: PointFit, ratios: np.ndarray, j: int, best: float, thre
     widened bound, for RETEST_ROUNDS rounds at most.
     """
     for _ in range(RETEST_ROUNDS):
-        world = _profile_theta(fit.basis, fit.avar, fit.sigma, j, bound)
+        world = _profile_theta(fit.weighted, fit.avar, j, bound)
         retested = _threshold_at(fit, ratios, j, world)
         if retested <= 1.02 * threshold:
             break
         threshold = retested
-        bound = _profile_bound(fit.basis, fit.avar, fit.sigma, j, fit.theta, best, threshold, upward)
+        bound = _profile_bound(fit.weighted, fit.avar, j, fit.theta, best, threshold, upward)
     return bound
 
 
@@ -598,7 +621,7 @@ def refit_wrss(fit: PointFit, ratios: np.ndarray) -> np.ndarray:
     out = np.empty(len(ratios))
     for b, ratio in enumerate(ratios):
         draw = fit.model * ratio
-        out[b] = _wrss(basis, draw, sigma, _weighted_nnls(basis, draw, sigma))
+        out[b] = _wrss(basis, draw, sigma, fit.weighted.solve(draw))
     return out
 
 
