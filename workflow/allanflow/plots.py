@@ -32,6 +32,9 @@ def unit_of(channel: str) -> str:
 
 
 MAX_COLUMNS = 1000  # points per plotted series: min/max per pixel column of a ~1000 px wide figure
+# where matplotlib would place a panel's title (nothing sits above the panels), given: placing it itself
+# measures every tick label of the panel once more at each draw
+TITLE_Y = 1.0
 
 matplotlib.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3, "svg.hashsalt": "allanflow"})
 
@@ -155,7 +158,7 @@ def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, exclud
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_ylim(*ylim)
-        ax.set_title(axis)
+        ax.set_title(axis, y=TITLE_Y)
         ax.set_xlabel("τ [s]")
         ax.set_ylabel(f"σ(τ) [{unit_of(axis)}]")
     for k in range(len(axes_names), rows * cols):
@@ -234,7 +237,7 @@ def bias_vs_temperature(block_means: dict[str, list], coefficients: dict[str, di
             ax.fill_between(x, c["lo"] * (x - centre), c["hi"] * (x - centre), color="#999999", alpha=0.3, lw=0)
             ax.plot(x, c["value"] * (x - centre), color="black", lw=1, label=f"{c['value']:.3g} {c['unit']}")
             ax.legend(fontsize=6, loc="upper left")
-        ax.set_title(axis)
+        ax.set_title(axis, y=TITLE_Y)
         ax.set_xlabel("temperature [°C]")
         ax.set_ylabel(f"bias − mean [{unit_of(axis)}]")
     for k in range(len(names), rows * cols):
@@ -269,7 +272,7 @@ def overlay(curves: dict[str, list[tuple[str, str, np.ndarray, np.ndarray]]], se
                 ax.loglog(tau, dev, ls=styles[idx % 4], color=color, lw=1.0, label=f"{sensor}: {session}")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_title(axis)
+        ax.set_title(axis, y=TITLE_Y)
         ax.set_xlabel("τ [s]")
         ax.set_ylabel(f"σ(τ) [{unit_of(axis)}]")
         if len(ax.get_legend_handles_labels()[1]) <= 12:
