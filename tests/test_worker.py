@@ -13,6 +13,7 @@ import time
 
 import pytest
 from allanflow import worker
+from allanflow.contracts import QC
 from allanflow.fit import write_failed
 
 SETTINGS = {"session": "s1", "sensor_id": "mpu", "export": {}, "rostopic": "/imu0",
@@ -47,7 +48,7 @@ def allanflow(args: list[str], cwd, socket_path: str | None, **kwargs) -> subpro
 
 def export_args(folder) -> list[str]:
     write_failed(SETTINGS, "no Allan deviation to fit", str(folder / "noise.json"))
-    (folder / "qc.json").write_text(json.dumps({"status": "fail"}))
+    QC.failed("s1", "mpu", "no Allan deviation to fit", stage="allan").write(folder / "qc.json")
     return ["export", "--noise=noise.json", "--qc=qc.json", f"--settings={json.dumps(SETTINGS)}", "--out-dir=."]
 
 

@@ -9,6 +9,7 @@ log and leaves no partial file, so that a rerun recomputes it.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import os
@@ -88,7 +89,7 @@ def cmd_compare(a) -> None:
 def cmd_worker(a) -> None:
     from allanflow import worker
 
-    worker.serve(a.socket, a.log)
+    worker.serve(a.socket, functools.partial(main, forward=False), a.log)
 
 
 def cmd_simulate(a) -> None:

@@ -160,10 +160,12 @@ def _read_exactly(sock: socket.socket, n: int) -> bytes | None:
 # --- the worker's side -----------------------------------------------------------------------------
 
 
-def serve(path: str, log_path: str | None = None) -> None:
+def serve(path: str, run_command, log_path: str | None = None) -> None:
     """Import every stage, then fork a child per job connecting to the socket at ``path``, until the
-    process that started the worker ends (or SIGTERM). One line per job goes to ``log_path``: the
-    command, its exit status, CPU seconds and peak RSS of its child."""
+    process that started the worker ends (or SIGTERM). The child runs ``run_command(argv)`` (the CLI's
+    own entry point, handed in so that this module needs no import of the CLI) and exits with its
+    status. One line per job goes to ``log_path``: the command, its exit status, CPU seconds and peak
+    RSS of its child."""
     for name in BLAS_THREADS:
         os.environ.setdefault(name, "1")
     warm_up()
@@ -178,7 +180,7 @@ def serve(path: str, log_path: str | None = None) -> None:
         while os.getppid() == parent:
             ready, _, _ = select.select([listener], [], [], POLL_S)
             if ready:
-                _accept(listener, running)
+                _accept(listener, running, run_command)
             _reap(running, log)
     finally:
         listener.close()
@@ -206,7 +208,7 @@ def warm_up() -> None:
     cpu_target.target_context.refresh()  # numba's typing registries: a third of a second per process
 
 
-def _accept(listener: socket.socket, running: dict) -> None:
+def _accept(listener: socket.socket, running: dict, run_command) -> None:
     conn, _ = listener.accept()
     conn.settimeout(REQUEST_WAIT_S)
     try:
@@ -229,7 +231,7 @@ def _accept(listener: socket.socket, running: dict) -> None:
     pid = os.fork()
     if pid == 0:
         listener.close()
-        _run_child(conn, fds, request)  # never returns
+        _run_child(conn, fds, request, run_command)  # never returns
     for fd in fds:
         os.close(fd)
     conn.close()
@@ -250,7 +252,7 @@ def _parse_request(conn: socket.socket, first: bytes) -> dict | None:
     return json.loads(body)
 
 
-def _run_child(conn: socket.socket, fds: list[int], request: dict) -> None:
+def _run_child(conn: socket.socket, fds: list[int], request: dict, run_command) -> None:
     """In the forked child: become the job's process (its streams, folder, environment, arguments),
     run the command and send back its exit status."""
     code = 1
@@ -269,9 +271,7 @@ def _run_child(conn: socket.socket, fds: list[int], request: dict) -> None:
         sys.argv = ["allanflow", *request["argv"]]
         conn.sendall(_frame({"pid": os.getpid()}))
         threading.Thread(target=_end_with_job, args=(conn, done), daemon=True).start()
-        from allanflow import cli
-
-        code = cli.main(request["argv"], forward=False)
+        code = run_command(request["argv"])
     except SystemExit as stop:  # argparse: --help, or a bad option (its message is on stderr)
         code = stop.code if isinstance(stop.code, int) else (0 if stop.code is None else 1)
     except BaseException:
