@@ -150,7 +150,8 @@ def test_snakemake_report_builds(built, tmp_path):
 @pytest.mark.slow
 def test_demo_reproduces_the_studys_ranking(repo, tmp_path):
     """The bundled demo is the study's experiment: its comparison says the A302EX is noisier in N on X
-    and Y, as the study does, with Table 2's values printed beside this run's."""
+    and Y, as the study does, with Table 2's values printed beside this run's; every file it hands on
+    validates against its published schema."""
     root = tmp_path / "demo"
     root.mkdir()
     for name in ("Snakefile", "config.yaml"):
@@ -165,6 +166,7 @@ def test_demo_reproduces_the_studys_ranking(repo, tmp_path):
     assert ">2.11<" in html and ">0.142<" in html  # Table 2's printed N of the A302EX and MPU6050 on X
     session = (root / "results" / "mpu6050_a" / "report.html").read_text()
     assert "Beside the study" in session and ">0.142<" in session
+    assert assert_outputs_match_schemas(root / "results", repo) == 5 * 5  # every session's five contracts
 
 
 def test_every_check_a_session_reports_can_be_overridden_by_policy(built):
