@@ -296,3 +296,17 @@ def test_streamed_phase_equals_the_scaled_copy_for_any_finite_values(y):
     x, exponent = unit_phase(y)
     unit_y, expected_exponent = rate_data(y)
     assert exponent == expected_exponent and np.array_equal(x, rate_to_phase(unit_y, 1.0))
+
+
+def test_a_failed_stage_names_each_tables_own_kind(tmp_path):
+    from allanflow.allan import write_failed
+    from allanflow.contracts import AllanMeta
+    from allanflow.io import read_meta
+
+    kinds_out = [str(tmp_path / "allan_modified.parquet"), str(tmp_path / "allan_total.parquet")]
+    write_failed(AllanMeta.failed("s1", "no samples kept"), str(tmp_path / "allan.parquet"), kinds_out)
+    metas = {name: read_meta(tmp_path / f"{name}.parquet") for name in ("allan", "allan_modified", "allan_total")}
+    assert {name: m["kind"] for name, m in metas.items()} == {
+        "allan": "overlapping", "allan_modified": "modified", "allan_total": "total"
+    }  # fmt: skip
+    assert all(m["status"] == "fail" and m["reason"] == "no samples kept" for m in metas.values())

@@ -19,6 +19,7 @@ from allanflow.contracts import (
     Check,
     Checks,
     ContractError,
+    DiscreteNoise,
     IngestFailure,
     Noise,
     Segment,
@@ -83,6 +84,7 @@ def test_json_form_round_trips_and_matches_the_published_schema(obj):
         AllanMeta.failed("s", "trimmed table violates its schema", taus=10, confidence=0.683),
         Noise.failed("s", "mpu", "the Allan deviation is\nzero", stage="fit"),
         IngestFailure.failed("s", "raw/x.log", "raw/x.log: not a log"),
+        DiscreteNoise.failed("s", "no noise terms were fitted"),
     ],
 )
 def test_failed_forms_are_valid_files_that_say_why(failed, tmp_path):

@@ -62,6 +62,14 @@ def test_cli_summary_sets_the_exit_status(results, tmp_path, monkeypatch, capsys
     assert "odd              WARN" in capsys.readouterr().out
 
 
+def test_a_session_past_the_trim_without_noise_json_is_incomplete(tmp_path):
+    session_files(tmp_path, "cut_short", "pass")
+    (tmp_path / "cut_short" / "noise.json").unlink()
+    (row,) = collect(tmp_path, ["cut_short"])
+    assert row["status"] == "fail" and row["reasons"][0].startswith("incomplete")
+    assert exit_code([row], "fail") == 1
+
+
 def test_a_failure_after_the_trim_is_the_sessions_status(tmp_path):
     session_files(tmp_path, "late", "pass")
     failed = Noise.failed("late", "mpu", "the Allan deviation is zero on every axis", stage="fit")

@@ -25,7 +25,7 @@ def test_builds_every_contract_output(built):
 
 def test_every_session_file_validates_against_its_published_schema(built, repo):
     assert (
-        assert_outputs_match_schemas(built / "results", repo) == 3 * 5
+        assert_outputs_match_schemas(built / "results", repo) == 3 * 6
     )  # checks, qc, noise, trimmed and allan metadata
 
 
@@ -86,6 +86,7 @@ def test_failed_session_fails_the_run_and_the_summary_says_why(built, tmp_path, 
     assert result.returncode == 1, result.stderr[-2000:]
     qc = json.loads((root / "results" / "m2" / "qc.json").read_text())
     assert qc["status"] == "fail" and "raw/m2.log" in qc["reasons"][0]
+    assert qc["stage"] == "ingest"  # where it failed travels on past the checks and the trim
     screen = result.stdout
     assert "m2               FAIL" in screen and f"why: {qc['reasons'][0]}" in screen
     assert "exit status 1 (fail_run_on: fail)" in screen
@@ -98,7 +99,7 @@ def test_failed_session_fails_the_run_and_the_summary_says_why(built, tmp_path, 
     assert "short" in screen and "results/short/report.html" in screen
     comparison = (root / "results" / "comparison" / "report.html").read_text()
     assert "m2" in comparison and "fail" in comparison
-    assert assert_outputs_match_schemas(root / "results", repo) == 4 * 5 + 1  # m2's failed samples.parquet too
+    assert assert_outputs_match_schemas(root / "results", repo) == 4 * 6 + 1  # m2's failed samples.parquet too
 
 
 def test_bad_config_stops_before_any_job_with_one_line(built, tmp_path):
@@ -166,7 +167,7 @@ def test_demo_reproduces_the_studys_ranking(repo, tmp_path):
     assert ">2.11<" in html and ">0.142<" in html  # Table 2's printed N of the A302EX and MPU6050 on X
     session = (root / "results" / "mpu6050_a" / "report.html").read_text()
     assert "Beside the study" in session and ">0.142<" in session
-    assert assert_outputs_match_schemas(root / "results", repo) == 5 * 5  # every session's five contracts
+    assert assert_outputs_match_schemas(root / "results", repo) == 5 * 6  # every session's six contracts
 
 
 def test_every_check_a_session_reports_can_be_overridden_by_policy(built):

@@ -360,9 +360,14 @@ def run(trimmed_path: str, qc_path: str, settings: dict, out: str, threads: int 
 
 def write_failed(meta, out: str, kinds_out) -> object:
     """Every table of the stage empty, with the failed :class:`allanflow.contracts.AllanMeta` (its reason
-    and the stage it arose in)."""
+    and the stage it arose in); each ``allan_<kind>.parquet`` names its own kind."""
+    from dataclasses import replace
+    from pathlib import Path
+
     from allanflow.io import write_table
 
-    for path in [out, *kinds_out]:
-        write_table(path, empty_axis_table(), meta.validated_json())
+    write_table(out, empty_axis_table(), meta.validated_json())
+    for path in kinds_out:
+        kind = Path(path).stem.removeprefix("allan_")
+        write_table(path, empty_axis_table(), replace(meta, kind=kind).validated_json())
     return meta

@@ -588,7 +588,32 @@ class IngestFailure(Contract):
         return cls(session, file, reason, "fail", stage)
 
 
-PUBLISHED: tuple[type[Contract], ...] = (Checks, QC, TrimmedMeta, AllanMeta, Noise, IngestFailure)
+@contract
+class DiscreteNoise(Contract):
+    """discrete_noise.json (the export stage): the four discrete-time standard deviations at the sample
+    rate (Hz; dt in s), with the continuous densities they come from, their units, the formulas, the
+    inflation applied and where each value was read; a failure's reason."""
+
+    FILE: ClassVar[str] = "discrete_noise.json"
+
+    session: str
+    status: Status
+    rate_hz: float | None = optional()
+    dt_s: float | None = optional()
+    discrete: dict[str, float | None] | None = optional()
+    units: dict[str, str] | None = optional()
+    continuous: dict[str, float | None] | None = optional()
+    formulas: dict[str, str] | None = optional()
+    inflation: dict[str, float] | None = optional()
+    notes: dict[str, str] | None = optional()
+    reason: str | None = optional()
+
+    @classmethod
+    def failed(cls, session: str, reason: str) -> DiscreteNoise:
+        return cls(session, "fail", reason=reason)
+
+
+PUBLISHED: tuple[type[Contract], ...] = (Checks, QC, TrimmedMeta, AllanMeta, Noise, IngestFailure, DiscreteNoise)
 
 
 def schemas() -> dict[str, dict]:

@@ -212,7 +212,7 @@ def discrete_noise(noise: Noise, terms: EstimatorTerms) -> dict:
 
 def run(noise_path: str, qc_path: str, settings: dict, out_dir: str) -> list[Path]:
     """The export stage: noise.json + qc.json -> the five files of FILES in ``out_dir``."""
-    from allanflow.contracts import QC, write_json
+    from allanflow.contracts import QC, DiscreteNoise
     from allanflow.units import STANDARD_GRAVITY
 
     noise, qc = Noise.read(noise_path), QC.read(qc_path)
@@ -224,7 +224,7 @@ def run(noise_path: str, qc_path: str, settings: dict, out_dir: str) -> list[Pat
         comment = "".join(ch if ch.isprintable() else "?" for ch in reason)  # one line: it cannot leave the comment
         for path in paths[:-1]:
             path.write_text(f"# no IMU noise parameters: session {settings['session']} failed{where}: {comment}\n")
-        write_json(paths[-1], {"session": settings["session"], "status": "fail", "reason": reason})
+        DiscreteNoise.failed(settings["session"], reason).write(paths[-1])
         return paths
     terms = estimator_terms(noise, qc.rate_hz, settings["export"], settings["rostopic"])
     gravity = float(settings["sensor"].get("gravity", STANDARD_GRAVITY))
@@ -232,5 +232,5 @@ def run(noise_path: str, qc_path: str, settings: dict, out_dir: str) -> list[Pat
              orbslam3_yaml(noise, terms))  # fmt: skip
     for path, text in zip(paths, texts):
         path.write_text(text, encoding="utf-8")
-    write_json(paths[-1], {"status": "pass", **discrete_noise(noise, terms)})
+    DiscreteNoise.from_json({"status": "pass", **discrete_noise(noise, terms)}).write(paths[-1])
     return paths

@@ -29,6 +29,9 @@ def session_summary(results_dir: str | Path, session: str, sensor: dict | None =
     try:
         noise = Noise.read(folder / "noise.json")
     except (OSError, ValueError):
+        if qc.status != "fail":  # it passed the trim, so its fit should have written noise.json
+            return {"session": session, "sensor": qc.sensor, "status": "fail", "axes": [], "report": None,
+                    "reasons": ["incomplete: its allan or fit job did not finish (see results/logs)"]}  # fmt: skip
         noise = None
     final = session_status(qc, noise)  # a failure after the trim (allan, fit) is the session's status too
     reasons = status_reasons(final, qc)

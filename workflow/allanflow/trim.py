@@ -290,6 +290,13 @@ def trim(samples, checks: dict, warmup, max_warmup_share: float | None = None) -
     return pl.concat([empty_kept(samples), *kept_chunks(samples, kept)]), info
 
 
+def failed_before_trim(checks) -> str | None:
+    """The stage a session failed in before the trim (ingest or checks), or None when it did not."""
+    if checks.status != "fail":
+        return None
+    return checks.stage or ("ingest" if checks.ingest.get("status") == "fail" else "checks")
+
+
 def empty_kept(samples) -> pl.DataFrame:
     return _rows(samples, 0, 0).with_columns(pl.lit(False).alias("filled"))
 
@@ -334,6 +341,7 @@ def run(samples_path: str, checks_path: str, settings: dict, trimmed_out: str, q
         trim=TrimInfo.from_json(info) if info else None,
         ingest=checks.ingest,
         filter_time_constant_s={a: v for a, v in (checks.filter_time_constant_s or {}).items() if v},
+        stage=failed_before_trim(checks),
     )
     qc.write(qc_out)
     return qc
