@@ -20,9 +20,13 @@ from allanflow.contracts import (
     Checks,
     ContractError,
     DiscreteNoise,
+    ExcludedRange,
+    FitQuality,
+    GoodnessOfFit,
     IngestFailure,
     Noise,
     Segment,
+    TemperatureCoefficient,
     Term,
     TrimmedMeta,
 )
@@ -41,7 +45,14 @@ segments = st.builds(Segment, st.integers(0, 10**9), st.integers(0, 10**9), fini
                      st.none() | st.tuples(finite, finite, finite))  # fmt: skip
 terms = st.builds(Term, finite, finite, finite, st.booleans(), text, st.none() | text)
 axes = st.dictionaries(st.sampled_from(AXES), st.fixed_dictionaries({t: terms for t in TERMS}), max_size=6)
+gofs = st.builds(GoodnessOfFit, st.none() | finite, st.none() | finite, st.none() | finite, finite, st.booleans(),
+                 st.integers(0, 10**4))  # fmt: skip
+qualities = st.builds(FitQuality, st.lists(st.builds(ExcludedRange, finite, finite, text), max_size=2).map(tuple),
+                      gofs, finite, finite, st.booleans())  # fmt: skip
+coefficients = st.builds(TemperatureCoefficient, st.none() | finite, st.none() | finite, st.none() | finite, text)
 noises = st.builds(Noise, text, text, finite, st.just("ieee"), statuses, axes,
+                   fit_quality=st.none() | st.dictionaries(st.sampled_from(AXES), qualities, max_size=3),
+                   temperature=st.none() | st.dictionaries(st.sampled_from(AXES), coefficients, max_size=3),
                    warnings=st.none() | st.lists(text).map(tuple), stage=st.none() | text, reason=st.none() | text)  # fmt: skip
 qcs = st.builds(QC, text, text, statuses, st.lists(text, max_size=3).map(tuple), st.none() | finite,
                 st.integers(0, 10**9), st.none() | finite, st.lists(checks, max_size=4).map(tuple),

@@ -545,6 +545,50 @@ class Term(Contract):
 
 
 @contract
+class ExcludedRange(Contract):
+    """A tau range (s) left out of an axis' fit, and why (an output filter, a region the model cannot describe)."""
+
+    tau_lo_s: float
+    tau_hi_s: float
+    reason: str
+
+
+@contract
+class GoodnessOfFit(Contract):
+    """The fit's weighted residual sum of squares over its n_points against its parametric bootstrap: the
+    simulated median and 99th percentile (threshold), the p-value, and whether it describes its curve."""
+
+    wrss: float | None
+    threshold: float | None
+    median: float | None
+    p_value: float
+    consistent: bool
+    n_points: int
+
+
+@contract
+class FitQuality(Contract):
+    """An axis' fit: the tau range fitted (s), the ranges left out, its goodness of fit, and whether the
+    five-term model describes the kept curve (if not, every term of the axis is given as a bound)."""
+
+    excluded: tuple[ExcludedRange, ...]
+    gof: GoodnessOfFit
+    tau_min_s: float
+    tau_max_s: float
+    consistent: bool
+
+
+@contract
+class TemperatureCoefficient(Contract):
+    """An axis' bias temperature coefficient (unit given, e.g. m/s^2/degC) with its interval."""
+
+    value: float | None
+    lo: float | None
+    hi: float | None
+    unit: str
+
+
+@contract
 class Noise(Contract):
     """noise.json: the IEEE fit's five terms per axis with their intervals, the other methods, the fit's
     quality and warnings, the temperature coefficients; a failure's stage and reason."""
@@ -558,9 +602,9 @@ class Noise(Contract):
     status: Status
     axes: dict[str, dict[str, Term]]
     methods: dict | None = optional()
-    fit_quality: dict | None = optional()
+    fit_quality: dict[str, FitQuality] | None = optional()
     warnings: tuple[str, ...] | None = optional()
-    temperature: dict | None = optional()
+    temperature: dict[str, TemperatureCoefficient] | None = optional()
     excluded_axes: dict[str, str] | None = optional()
     stage: str | None = optional()
     reason: str | None = optional()

@@ -117,7 +117,7 @@ def figures(samples: pl.DataFrame, qc: QC, allan: pl.DataFrame, noise: Noise) ->
     # the plots read the fitted terms as plain {term: {value, lo, hi, ...}} per axis
     fitted = {axis: {t: c.to_json() for t, c in terms.items()} for axis, terms in noise.axes.items()}
     if allan.height:
-        excluded = {a: q.get("excluded", []) for a, q in (noise.fit_quality or {}).items()}
+        excluded = {a: [e.to_json() for e in q.excluded] for a, q in (noise.fit_quality or {}).items()}
         out["adev"] = plots.data_uri(plots.adev_panels(allan, fitted, model_adev, term_adev, excluded))
         if noise.axes:
             out["residuals"] = plots.data_uri(plots.residuals(allan, fitted, model_adev))
