@@ -18,20 +18,24 @@ from allanflow.status import session_status, status_reasons
 FAIL_RUN_ON = ("fail", "warn", "never")
 
 
+def _incomplete(session: str, jobs: str, **known) -> dict:
+    """The summary line of a session whose ``jobs`` did not write their outputs: a failure."""
+    reason = f"incomplete: {jobs} did not finish (see results/logs)"
+    return {"session": session, **known, "status": "fail", "reasons": [reason], "axes": [], "report": None}
+
+
 def session_summary(results_dir: str | Path, session: str, sensor: dict | None = None) -> dict:
     """One session's line of the summary, from its qc.json and noise.json (missing files: incomplete)."""
     folder = Path(results_dir) / session
     try:
         qc = QC.read(folder / "qc.json")
     except (OSError, ValueError):  # ContractError is a ValueError: a file that is not a qc.json
-        return {"session": session, "status": "fail", "reasons": ["incomplete: its jobs did not finish (see results/logs)"],
-                "axes": [], "report": None}  # fmt: skip
+        return _incomplete(session, "its jobs")
     try:
         noise = Noise.read(folder / "noise.json")
     except (OSError, ValueError):
         if qc.status != "fail":  # it passed the trim, so its fit should have written noise.json
-            return {"session": session, "sensor": qc.sensor, "status": "fail", "axes": [], "report": None,
-                    "reasons": ["incomplete: its allan or fit job did not finish (see results/logs)"]}  # fmt: skip
+            return _incomplete(session, "its allan or fit job", sensor=qc.sensor)
         noise = None
     final = session_status(qc, noise)  # a failure after the trim (allan, fit) is the session's status too
     reasons = status_reasons(final, qc)
