@@ -188,3 +188,22 @@ def test_a_local_run_serves_its_later_jobs_from_the_worker(built):
     lines = (built / "results" / "logs" / "worker.log").read_text().splitlines()
     assert lines and all("\texit 0\t" in line for line in lines)
     assert any(line.startswith("compare\tcomparison\t") for line in lines)
+
+
+def test_a_local_run_wakes_its_scheduler_only_when_a_job_ends(built, tmp_path):
+    # Snakemake's default job rate limiter would add a wake-up per second for every finished job (see
+    # workflow/rules/scheduler.smk); with one core, jobs are always waiting, so each wake-up is a pass
+    # that logs its ready jobs
+    root = tmp_path / "copy"
+    shutil.copytree(built, root, symlinks=True)
+    config = yaml.safe_load((root / "config.yaml").read_text())
+    for name in ("m3", "m4"):
+        shutil.copy(root / "raw" / "m2.log", root / "raw" / f"{name}.log")
+        config["sessions"][name] = {"sensor": "mpu", "raw": f"raw/{name}.log"}
+    (root / "config.yaml").write_text(yaml.safe_dump(config, allow_unicode=True))
+    result = subprocess.run(["snakemake", "--cores", "1", "--verbose"], cwd=root, capture_output=True, text=True,
+                            timeout=900)  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    jobs = result.stderr.count("\nrule ") + result.stderr.count("\nlocalrule ")
+    passes = result.stderr.count("Ready jobs:")
+    assert jobs >= 16 and passes <= jobs + 2, (jobs, passes)
