@@ -6,6 +6,9 @@
 # limits.max_samples default keeps every record within it. They bound what runs side by side when
 # `--resources mem_mb=...` caps the machine's memory.
 cores: 2
+# the greedy scheduler: the sessions are independent chains of jobs, and the default (ILP) one starts a
+# solver process at every job it selects
+scheduler: greedy
 keep-going: true
 rerun-incomplete: true
 printshellcmds: false

@@ -206,6 +206,12 @@ def warm_up() -> None:
     from numba.core.registry import cpu_target
 
     cpu_target.target_context.refresh()  # numba's typing registries: a third of a second per process
+    import gc
+
+    # the warm objects move to the collector's permanent generation: a child's collections then never
+    # walk them, and so never write to (and copy) the pages the children share with this process
+    gc.collect()
+    gc.freeze()
 
 
 def _accept(listener: socket.socket, running: dict, run_command) -> None:
