@@ -12,12 +12,17 @@ worker's line for it in results/logs/worker.log (its benchmark file sees only th
     python benchmarks/bench_scale.py many [--sessions 100] [--hours 2] [--rate-hz 100]
     python benchmarks/bench_scale.py dag [--sessions 1000]                 # time of `snakemake -n`
 
+Every output file's SHA-256 (results/, the logs and benchmark files aside) is written to
+<dir>/<workload>/outputs.sha256; ``--baseline FILE`` compares this run's outputs with such a file
+written by another version of the code, file by file, and prints what differs.
+
 Not part of the test suite: the large run needs ~10 GB of disk and several minutes.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import resource
 import shutil
 import subprocess
@@ -39,7 +44,7 @@ from allanflow.units import MPU6050_ACCEL_LSB_PER_G, MPU6050_GYRO_LSB_PER_DPS, S
 from harness import machine_line  # noqa: E402
 
 HEADER = ["sample", "time_ms", "dt_ms", "ax_raw", "ay_raw", "az_raw", "temp_raw", "gx_raw", "gy_raw", "gz_raw"]
-STAGES = ("ingest", "checks", "trim", "allan", "fit", "report", "compare")
+STAGES = ("ingest", "checks", "trim", "allan", "fit", "export", "report", "compare")
 BLOCK = 1 << 22  # samples generated and written at a time
 
 
@@ -143,16 +148,45 @@ def stage_table(project: Path) -> pl.DataFrame:
 def report(title: str, project: Path, total: tuple[float, float], machine_before: str) -> None:
     wall, cpu = total
     print(title)
-    for row in stage_table(project).iter_rows(named=True):
+    table = stage_table(project)
+    for row in table.iter_rows(named=True):
         print(f"  {row['stage']:8s} {row['jobs']:4d} jobs  {row['wall_s']:8.1f} s  cpu {row['cpu_s']:7.1f} s"
               f"  peak RSS {row['max_rss_mb']:7.0f} MB")  # fmt: skip
     served = len(worker_jobs(project))
     print(f"  jobs served by the worker: {served}" if served else "  no worker (every job its own process)")
     print(f"  total wall time {wall:.1f} s ({wall / 60:.1f} min) with --cores 2; CPU of the whole run {cpu:.1f} s")
+    outside = cpu - float(table["cpu_s"].sum())
+    print(f"  CPU outside the stages' work (Snakemake, the jobs' shells, their waiting processes): {outside:.1f} s")
     print(f"  before: {machine_before}")
     print(f"  after:  {machine_line()}")
     pages = sorted((project / "results").glob("*/report.html"))
     print(f"  largest HTML page {max(p.stat().st_size for p in pages) / 1e6:.2f} MB")
+
+
+def output_manifest(project: Path) -> dict[str, str]:
+    """SHA-256 of every file the run wrote under results/, by its path there (logs and benchmarks aside:
+    they hold timings)."""
+    results = project / "results"
+    return {
+        str(path.relative_to(results)): hashlib.sha256(path.read_bytes()).hexdigest()
+        for path in sorted(results.rglob("*"))
+        if path.is_file() and path.relative_to(results).parts[0] not in ("logs", "benchmarks")
+    }
+
+
+def compare_outputs(project: Path, baseline: Path | None) -> None:
+    """Write the run's manifest beside it; with a baseline manifest, say whether every file is the same."""
+    manifest = output_manifest(project)
+    (project / "outputs.sha256").write_text("".join(f"{h}  {p}\n" for p, h in manifest.items()))
+    if baseline is None:
+        print(f"  outputs: {len(manifest)} files, SHA-256 in {project / 'outputs.sha256'}")
+        return
+    expected = dict(reversed(line.split("  ", 1)) for line in baseline.read_text().splitlines())
+    differ = sorted(p for p in manifest.keys() | expected.keys() if manifest.get(p) != expected.get(p))
+    if differ:
+        print(f"  outputs: {len(differ)} of {len(manifest)} files differ from {baseline}: {', '.join(differ[:10])}")
+    else:
+        print(f"  outputs: all {len(manifest)} files byte-identical to {baseline}")
 
 
 def main() -> None:
@@ -162,6 +196,7 @@ def main() -> None:
     parser.add_argument("--rate-hz", type=float)
     parser.add_argument("--sessions", type=int)
     parser.add_argument("--dir", type=Path, default=Path("/tmp/allanflow-scale"))
+    parser.add_argument("--baseline", type=Path, help="an outputs.sha256 of another run to compare with")
     args = parser.parse_args()
     data = args.dir / "data"
     data.mkdir(parents=True, exist_ok=True)
@@ -177,6 +212,7 @@ def main() -> None:
         total = run_snakemake(project, "--cores", "2")
         report(f"one session, {hours:g} h at {rate:g} Hz, 6 channels ({log.stat().st_size / 1e9:.2f} GB of text)",
                project, total, machine)  # fmt: skip
+        compare_outputs(project, args.baseline)
     elif args.workload == "many":
         count, hours, rate = args.sessions or 100, args.hours or 2.0, args.rate_hz or 100.0
         logs = {}
@@ -188,6 +224,7 @@ def main() -> None:
         machine = machine_line()
         total = run_snakemake(project, "--cores", "2")
         report(f"{count} sessions of {hours:g} h at {rate:g} Hz", project, total, machine)
+        compare_outputs(project, args.baseline)
     else:
         count = args.sessions or 1000
         log = data / "tiny.log"
