@@ -197,3 +197,19 @@ def test_schema_is_checked_batch_by_batch_and_across_batch_borders(tmp_path, mon
     problems = violations(Samples, ColumnTable(tmp_path / "back.parquet"))
     assert problems == ["t_strictly_increasing on t: 1.5 after 2.0 (row 3)"]
     assert violations(Samples, back) != []  # the same table whole fails inside pandera's own check
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    rows=st.integers(1, 20),
+    half=st.integers(0, 60),
+    values=st.lists(
+        st.one_of(st.floats(-1e6, 1e6), st.just(float("nan")), st.integers(-3, 3).map(float)), min_size=1, max_size=2500
+    ),  # fmt: skip
+)
+def test_block_medians_by_one_partition_equal_numpys_median(rows, half, values):
+    """The block medians of the spike check (one partition per row) are np.median's, bit for bit, ties
+    and NaNs (a NaN makes the row's median NaN) included."""
+    width = 2 * half + 1
+    grid = np.resize(np.array(values), rows * width).reshape(rows, width)
+    assert np.array_equal(checks._row_medians(grid), np.median(grid, axis=1), equal_nan=True)

@@ -340,10 +340,19 @@ def local_median(y: np.ndarray, block: int = SPIKE_BLOCK) -> np.ndarray:
     step = max(1, STAT_CHUNK // block) * block  # whole blocks per pass: no full-length temporaries
     for lo in range(0, whole, step):
         hi = min(whole, lo + step)
-        level[lo:hi].reshape(-1, block)[:] = np.median(y[lo:hi].reshape(-1, block), axis=1)[:, None]
+        level[lo:hi].reshape(-1, block)[:] = _row_medians(y[lo:hi].reshape(-1, block))[:, None]
     if whole < y.size:
         level[whole:] = np.median(y[whole:])
     return level
+
+
+def _row_medians(rows: np.ndarray) -> np.ndarray:
+    """np.median(rows, axis=1) for an odd row length, by one partition (a third of np.median's time):
+    the middle order statistic, NaN where a row holds a NaN (as np.median)."""
+    middle = rows.shape[1] // 2
+    medians = np.partition(rows, middle, axis=1)[:, middle].astype(np.float64)
+    medians[np.isnan(rows).any(axis=1)] = np.nan
+    return medians
 
 
 def spike_check(axis: str, y: np.ndarray, t: np.ndarray, policy: Policy) -> dict:

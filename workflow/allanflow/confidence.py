@@ -237,6 +237,7 @@ def totdev_edf(alpha: int, m: int, n_phase: int) -> float:
     return b * n_phase / m - c
 
 
+@functools.lru_cache(maxsize=4096)  # the axes of a record share their m and length, and mostly alpha
 def edf(estimator: Estimator, alpha: int, m: int, n_phase: int) -> float:
     """EDF for one row; NaN where no formula applies (the row then carries no bounds)."""
     if estimator.total:
