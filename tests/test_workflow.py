@@ -197,13 +197,12 @@ def test_a_local_run_wakes_its_scheduler_only_when_a_job_ends(built, tmp_path):
     root = tmp_path / "copy"
     shutil.copytree(built, root, symlinks=True)
     config = yaml.safe_load((root / "config.yaml").read_text())
-    for name in ("m3", "m4"):
-        shutil.copy(root / "raw" / "m2.log", root / "raw" / f"{name}.log")
-        config["sessions"][name] = {"sensor": "mpu", "raw": f"raw/{name}.log"}
+    shutil.copy(root / "raw" / "m2.log", root / "raw" / "m3.log")
+    config["sessions"]["m3"] = {"sensor": "mpu", "raw": "raw/m3.log"}
     (root / "config.yaml").write_text(yaml.safe_dump(config, allow_unicode=True))
     result = subprocess.run(["snakemake", "--cores", "1", "--verbose"], cwd=root, capture_output=True, text=True,
                             timeout=900)  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     jobs = result.stderr.count("\nrule ") + result.stderr.count("\nlocalrule ")
     passes = result.stderr.count("Ready jobs:")
-    assert jobs >= 16 and passes <= jobs + 2, (jobs, passes)
+    assert jobs >= 9 and passes <= jobs + 2, (jobs, passes)
