@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -146,7 +147,7 @@ def point_fit(table: pl.DataFrame) -> PointFit:
     return PointFit(tau, avar, edf, theta, sigma, rate_hz, n_samples)
 
 
-def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int) -> list[np.ndarray]:
+def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int, cache_dir: str | None = None) -> list[np.ndarray]:
     """Per fit, ``n_boot`` seeded draws of AVAR / model at its taus, shape (n_boot, n_tau), correlated
     across tau as real estimates are. The fits must share taus and record shape (the axes of a session).
 
@@ -160,6 +161,8 @@ def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int) -> list[np.nd
     One simulation serves every fit: each term is simulated once at unit coefficient and the fit's
     series is the sum of those scaled by its coefficients, which has exactly the distribution of a
     record simulated for that fit alone (the terms are independent and the phase is linear in them).
+    Those unit records depend on the record's shape and the seed only: with ``cache_dir`` they are kept
+    there for the next session of the same shape (see :mod:`allanflow.simcache`).
     """
     first = fits[0]
     tau, rate_hz, n_samples = first.tau, first.rate_hz, first.n_samples
@@ -170,14 +173,12 @@ def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int) -> list[np.nd
     short = (m_sim < 1) & usable.any() & (k > 1)
     piece = min(MAX_SIM_POINTS, max(MIN_PIECE_POINTS, 64 * k))
     sim_seed, chi_seed = np.random.SeedSequence(seed).spawn(2)
-    sim_rng = np.random.default_rng(sim_seed)
+    plan = UnitPlan(sim_rate, n_sim if usable.any() else 0, rate_hz, piece if short.any() else 0)
     # every fit draws from its own copy of one stream, and all five terms are always simulated: a fit's
     # intervals depend on its data and the seed only, never on the other axes fitted beside it
     chi_rngs = [np.random.default_rng(chi_seed) for _ in fits]
     out = [np.empty((n_boot, tau.size)) for _ in fits]
-    for b in range(n_boot):
-        record = _unit_phases(sim_rate, n_sim, sim_rng) if usable.any() else None
-        short_record = _unit_phases(rate_hz, piece, sim_rng) if short.any() else None
+    for b, (record, short_record) in enumerate(unit_records(plan, n_boot, sim_seed, seed, cache_dir)):
         for f, chi_rng, ratios in zip(fits, chi_rngs, out):
             ratios[b] = chi_rng.chisquare(f.edf) / f.edf
             if record is None or not np.any(f.theta > 0):
@@ -188,6 +189,65 @@ def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int) -> list[np.nd
                 ratio = _avar_over_model(coefficients @ short_record, tau[short], f.theta, rate_hz)
                 ratios[b, short] = 1.0 + (ratio - 1.0) * math.sqrt(piece / n_samples)
     return out
+
+
+@dataclass(frozen=True)
+class UnitPlan:
+    """What the bootstrap simulates per draw: a record of n_sim samples at sim_rate (Hz) and a piece of
+    ``piece`` samples at the full rate_hz, each of the five terms at unit coefficient (0: not drawn)."""
+
+    sim_rate: float
+    n_sim: int
+    rate_hz: float
+    piece: int
+
+
+def unit_records(plan: UnitPlan, n_boot: int, sim_seed: np.random.SeedSequence, seed: int,
+                 cache_dir: str | None = None) -> Iterator[tuple[np.ndarray | None, np.ndarray | None]]:  # fmt: skip
+    """Per draw the mean-free unit phases (5, n + 1) of the record and of the piece (None where the
+    plan draws none), from the seeded stream ``sim_seed`` (spawned from ``seed``), cached in ``cache_dir``."""
+    from allanflow import simcache
+
+    def generate():
+        rng = np.random.default_rng(sim_seed)
+        for _ in range(n_boot):
+            record = _unit_phases(plan.sim_rate, plan.n_sim, rng) if plan.n_sim else None
+            short_record = _unit_phases(plan.rate_hz, plan.piece, rng) if plan.piece else None
+            yield record, short_record
+
+    shapes = [
+        (len(TERMS), plan.n_sim + 1) if plan.n_sim else None,
+        (len(TERMS), plan.piece + 1) if plan.piece else None,
+    ]
+    if cache_dir is None or not any(shapes):
+        return generate()
+    key = {"what": "bootstrap unit phases", "seed": seed, "spawn": list(sim_seed.spawn_key), "n_boot": n_boot,
+           "sim_rate": float(plan.sim_rate).hex(), "n_sim": plan.n_sim, "rate_hz": float(plan.rate_hz).hex(),
+           "piece": plan.piece, "code": _draw_code_version()}  # fmt: skip
+    return simcache.cached_stream(cache_dir, key, shapes, n_boot, generate)
+
+
+@functools.cache
+def _draw_code_version() -> dict:
+    """What the unit records' bytes depend on besides the plan: the source of the modules that draw them,
+    the libraries and the machine."""
+    import hashlib
+    import platform
+    import sys
+
+    import llvmlite.binding
+    import numba
+    import scipy
+
+    from allanflow import _kernels, allan, domain, simcache, simulate
+
+    source = hashlib.sha256()
+    for module in (sys.modules[__name__], simulate, allan, _kernels, domain, simcache):
+        with open(module.__file__, "rb") as fh:
+            source.update(fh.read())
+    return {"source": source.hexdigest(), "python": sys.version, "numpy": np.__version__, "scipy": scipy.__version__,
+            "numba": numba.__version__, "machine": platform.machine(), "cpu": llvmlite.binding.get_host_cpu_name(),
+            "byteorder": sys.byteorder}  # fmt: skip
 
 
 def _unit_phases(rate_hz: float, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -500,7 +560,8 @@ def term_units(axis: str) -> dict[str, str]:
     return ACCEL_UNITS if is_accel(axis) else GYRO_UNITS
 
 
-def fit_session(table: pl.DataFrame, seed: int = 0, filter_tau_s: dict[str, float] | None = None) -> dict:
+def fit_session(table: pl.DataFrame, seed: int = 0, filter_tau_s: dict[str, float] | None = None,
+                cache_dir: str | None = None) -> dict:  # fmt: skip
     """All axes of one session: ``{"axes": {axis: {term: {...}}}, "methods": {...}, "fit_quality": {...}}``
     in SI units; ``filter_tau_s``: per axis the time constant (s) of a low-pass filter the checks found.
 
@@ -508,7 +569,7 @@ def fit_session(table: pl.DataFrame, seed: int = 0, filter_tau_s: dict[str, floa
     axis is fitted over the tau range its model holds (see :func:`checked_fits`).
     """
     rows = {a: table.filter(pl.col("axis") == a).sort("tau_s") for a in table["axis"].unique(maintain_order=True)}
-    fits, ratios, quality = checked_fits(dict(rows), seed, filter_tau_s or {})
+    fits, ratios, quality = checked_fits(dict(rows), seed, filter_tau_s or {}, cache_dir)
     axes: dict[str, dict] = {}
     methods: dict[str, dict] = {"slopes": {}, "paper": {}}
     for axis, axis_rows in rows.items():
@@ -528,7 +589,7 @@ def _same_shape(fits: dict[str, PointFit]) -> list[list[str]]:
     return list(groups.values())
 
 
-def run(allan_path: str, qc_path: str, settings: dict, noise_out: str) -> dict:
+def run(allan_path: str, qc_path: str, settings: dict, noise_out: str, cache_dir: str | None = None) -> dict:
     """The fit stage: allan.parquet (+ qc.json: the output filter, the temperature coefficients) ->
     noise.json, the methods of ``fit.methods`` beside the IEEE fit, which is always made (the estimator
     files come from it, see exports.py)."""
@@ -551,7 +612,7 @@ def run(allan_path: str, qc_path: str, settings: dict, noise_out: str) -> dict:
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
              "method": "ieee", "status": "pass", "axes": {}}  # fmt: skip
     noise |= fit_session(table.filter(~pl.col("axis").is_in(flat)), seed=int(settings["fit"]["seed"]),
-                         filter_tau_s=qc.filter_time_constant_s)  # fmt: skip
+                         filter_tau_s=qc.filter_time_constant_s, cache_dir=cache_dir)  # fmt: skip
     if flat:
         noise["excluded_axes"] = {axis: "zero Allan deviation at some tau (constant output)" for axis in flat}
     wanted = settings["fit"]["methods"]
@@ -749,7 +810,8 @@ def white_region(tau: np.ndarray, adev: np.ndarray) -> tuple[float, float] | Non
     return best
 
 
-def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[str, float]) -> tuple[dict, dict, dict]:
+def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[str, float],
+                 cache_dir: str | None = None) -> tuple[dict, dict, dict]:  # fmt: skip
     """Per axis (``rows`` is updated to the kept rows) the fit over the range its model holds, its bootstrap ratios and its fit quality
     (excluded ranges, goodness of fit); see the section comment above."""
     by_kind: dict[str, float] = {}  # one filter per sensor kind: its axes keep one tau set, one bootstrap
@@ -761,7 +823,7 @@ def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[st
         rows[axis] = r.filter(pl.Series(keep)) if excluded else r
         quality[axis] = {"excluded": excluded}
     fits = {axis: point_fit(r) for axis, r in rows.items()}
-    ratios = _grouped_ratios(fits, seed)
+    ratios = _grouped_ratios(fits, seed, cache_dir)
     redo: dict[str, pl.DataFrame] = {}
     for axis, r in rows.items():
         gof = quality[axis]["gof"] = goodness_of_fit(fits[axis], ratios[axis])
@@ -774,7 +836,7 @@ def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[st
     if redo:
         refits = {axis: point_fit(r) for axis, r in redo.items()}
         fits |= refits
-        ratios |= _grouped_ratios(refits, seed)
+        ratios |= _grouped_ratios(refits, seed, cache_dir)
         for axis in redo:
             quality[axis]["gof"] = goodness_of_fit(fits[axis], ratios[axis])
     for axis, q in quality.items():
@@ -783,10 +845,10 @@ def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[st
     return fits, ratios, quality
 
 
-def _grouped_ratios(fits: dict[str, PointFit], seed: int) -> dict[str, np.ndarray]:
+def _grouped_ratios(fits: dict[str, PointFit], seed: int, cache_dir: str | None = None) -> dict[str, np.ndarray]:
     ratios: dict[str, np.ndarray] = {}
     for group in _same_shape(fits):
-        ratios |= dict(zip(group, bootstrap_ratios([fits[a] for a in group], N_BOOT, seed)))
+        ratios |= dict(zip(group, bootstrap_ratios([fits[a] for a in group], N_BOOT, seed, cache_dir)))
     return ratios
 
 
