@@ -49,14 +49,12 @@ class Weighted:
         scale = np.linalg.norm(a, axis=0)
         scale[scale == 0] = 1.0
         self.basis, self.sigma, self.scaled, self.scale = basis, sigma, a / scale, scale
+        self.finite = bool(np.isfinite(self.scaled).all())
         self._held: dict[int, tuple[list[int], Weighted]] = {}
 
     def solve(self, avar: np.ndarray) -> np.ndarray:
         """The non-negative squared coefficients that fit ``avar`` best in the weighted sense."""
-        from scipy.optimize import nnls  # here, so the report (which only draws the model) does not pay for it
-
-        theta, _ = nnls(self.scaled, avar / self.sigma, maxiter=50 * self.scaled.shape[1])
-        return theta / self.scale
+        return nnls_solution(self.scaled, avar / self.sigma, 50 * self.scaled.shape[1], self.finite) / self.scale
 
     def holding(self, j: int) -> tuple[list[int], Weighted]:
         """The other columns and their problem, for profiling term j."""
@@ -64,6 +62,34 @@ class Weighted:
             others = [i for i in range(self.basis.shape[1]) if i != j]
             self._held[j] = (others, Weighted(self.basis[:, others], self.sigma))
         return self._held[j]
+
+
+def nnls_solution(a: np.ndarray, b: np.ndarray, maxiter: int, a_finite: bool) -> np.ndarray:
+    """``scipy.optimize.nnls(a, b, maxiter=maxiter)[0]`` for a C-contiguous float64 ``a`` (finite when
+    ``a_finite``) and a float64 vector ``b``.
+
+    The public function checks and converts its inputs on every call, which takes three times as long as
+    solving these five-column problems, of which a fit solves thousands. Where this scipy has the compiled
+    routine the public function hands its checked inputs to, finite inputs go to it directly: the same
+    routine on the same arrays, so the same solution (tests/test_fit.py holds it to the public one)."""
+    compiled = _compiled_nnls()
+    if compiled is None or not a_finite or not np.isfinite(b).all():
+        from scipy.optimize import nnls  # here, so the report (which only draws the model) does not pay for it
+
+        return nnls(a, b, maxiter=maxiter)[0]
+    x, _, info = compiled(a, b, maxiter)
+    if info == 3:
+        raise RuntimeError("Maximum number of iterations reached.")  # what the public function raises
+    return x
+
+
+@functools.cache
+def _compiled_nnls():
+    try:
+        from scipy.optimize._slsqplib import nnls as compiled  # what scipy.optimize.nnls calls (scipy >= 1.15)
+    except ImportError:
+        return None
+    return compiled
 
 
 def _weighted_nnls(basis: np.ndarray, avar: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -283,6 +309,25 @@ def _profile_theta(w: Weighted, avar, j: int, value: float) -> np.ndarray:
     return theta
 
 
+def _profile_thetas(w: Weighted, rows: np.ndarray, j: int, value: float) -> np.ndarray:
+    """:func:`_profile_theta` of each row of ``rows`` (B, n), the same numbers (B, p)."""
+    others, rest_problem = w.holding(j)
+    rhs = (rows - w.basis[:, j] * value) / rest_problem.sigma
+    maxiter = 50 * rest_problem.scaled.shape[1]
+    rest = np.array([nnls_solution(rest_problem.scaled, r, maxiter, rest_problem.finite) for r in rhs])
+    thetas = np.empty((len(rows), w.basis.shape[1]))
+    thetas[:, others] = rest / rest_problem.scale
+    thetas[:, j] = value
+    return thetas
+
+
+def _rows_wrss(basis: np.ndarray, rows: np.ndarray, sigma: np.ndarray, thetas: np.ndarray) -> np.ndarray:
+    """:func:`_wrss` of each row of ``rows`` (B, n) and ``thetas`` (B, p), the same numbers: a stack of
+    matrix-vector products (not one matrix product, whose sums run in another order) and a sum per row."""
+    model = np.matmul(basis, thetas[:, :, None])[:, :, 0]
+    return np.sum(((model - rows) / sigma) ** 2, axis=1)
+
+
 def profile_excess(w: Weighted, avar, j: int, value: float, best: float) -> float:
     """Increase of the weighted residual sum of squares when term j is held at ``value``."""
     return _wrss(w.basis, avar, w.sigma, _profile_theta(w, avar, j, value)) - best
@@ -332,11 +377,10 @@ def profile_intervals(fit: PointFit, ratios: np.ndarray) -> dict[str, dict]:
     :func:`_retested_bound`.
     """
     basis, theta, sigma, model, w = fit.basis, fit.theta, fit.sigma, fit.model, fit.weighted
-    excess = np.empty((len(ratios), len(TERMS)))
-    for b, ratio in enumerate(ratios):
-        draw = model * ratio
-        best = _wrss(basis, draw, sigma, w.solve(draw))
-        excess[b] = [profile_excess(w, draw, j, theta[j], best) for j in range(len(TERMS))]
+    draws = model * ratios
+    best = _rows_wrss(basis, draws, sigma, np.array([w.solve(draw) for draw in draws]))
+    excess = np.column_stack([_rows_wrss(basis, draws, sigma, _profile_thetas(w, draws, j, theta[j])) - best
+                              for j in range(len(TERMS))])  # fmt: skip
     thresholds = np.percentile(excess, 100 * CONFIDENCE, axis=0)
     best = _wrss(basis, fit.avar, sigma, theta)
     dominant = dominant_terms(fit.tau, theta)
@@ -408,25 +452,21 @@ def _nnls_weighted_batch(basis: np.ndarray, b: np.ndarray, sigma: np.ndarray) ->
     ``sigma`` (B, n) one problem; returns x (B, p). Exact for few columns: every face of the orthant is
     solved from the normal equations of the column-scaled problem and the lowest feasible face kept (the
     optimum is the unconstrained minimiser on its own face, and no feasible point is lower)."""
-    a = basis[None, :, :] / sigma[:, :, None]
-    w = b / sigma
-    scale = np.linalg.norm(a, axis=1)  # (B, p)
-    scale[scale == 0] = 1.0
-    a = a / scale[:, None, :]
+    from allanflow import _fit_kernels
+
+    if basis.flags.c_contiguous and basis.shape[1] > 1:
+        a, w, scale = _fit_kernels.scaled_problems(basis, b, sigma)
+    else:  # numpy lays a out after the basis and sums its norms in that layout's order: its own expressions
+        a = basis[None, :, :] / sigma[:, :, None]
+        w = b / sigma
+        scale = np.linalg.norm(a, axis=1)  # (B, p)
+        scale[scale == 0] = 1.0
+        a = a / scale[:, None, :]
     gram = np.matmul(a.transpose(0, 2, 1), a)
     rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
-    n_batch, p = rhs.shape
-    faces = _faces(p)
-    solved, value = _solve_faces(gram, rhs, faces)
+    solutions, value = _solve_faces(gram, rhs, _faces(rhs.shape[1]))
     # the lowest feasible face, below x = 0 (objective 0); of equal optima the first face in mask order
-    value = np.where(np.isnan(value), np.inf, value)
-    first = np.argmin(value, axis=0)
-    first[value[first, np.arange(n_batch)] >= 0] = -1
-    x_best = np.zeros((n_batch, p))
-    for k in np.unique(first[first >= 0]):
-        rows = first == k
-        x_best[np.ix_(rows, faces[k])] = solved[k][rows]
-    return x_best / scale
+    return _fit_kernels.lowest_faces(value, solutions, scale)
 
 
 @functools.cache
@@ -435,31 +475,27 @@ def _faces(p: int) -> tuple[list[int], ...]:
     return tuple([i for i in range(p) if mask >> i & 1] for mask in range(1, 2**p))
 
 
-def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]) -> tuple[list, np.ndarray]:
-    """Per face, the minimiser (B, len(face)) of each problem's normal equations on it, and the
-    objective x'Gx - 2 rhs'x there (faces, B), +inf where the minimiser leaves the orthant.
+def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Per face, the minimiser of each problem's normal equations on it (faces, B, p; 0 off the face),
+    and the objective x'Gx - 2 rhs'x there (faces, B), +inf where the minimiser leaves the orthant.
 
     The faces of one size are solved in one call (LAPACK solves each matrix of a stack on its own, so
     this gives the same numbers as a call per face); a size where some matrix is singular goes face by
     face, and a face where one is, by pseudo-inverse."""
-    n_batch = rhs.shape[0]
-    solved: list = [None] * len(faces)
+    from allanflow import _fit_kernels
+
+    n_batch, p = rhs.shape
+    solutions = np.zeros((len(faces), n_batch, p))
     value = np.empty((len(faces), n_batch))
-    for which, index in _faces_by_size(gram.shape[1]):
-        size = index.shape[1]
-        g = gram[:, index[:, :, None], index[:, None, :]].transpose(1, 0, 2, 3).reshape(-1, size, size)
-        c = rhs[:, index].transpose(1, 0, 2).reshape(-1, size, 1)
+    for which, index in _faces_by_size(p):
+        g, c = _fit_kernels.face_systems(gram, rhs, index)
         try:
             x = np.linalg.solve(g, c)[:, :, 0]
         except np.linalg.LinAlgError:
             x = np.concatenate([_solve_face(gram[:, faces[k]][:, :, faces[k]], rhs[:, faces[k], None]) for k in which])
-        f = -np.sum(c[:, :, 0] * x, axis=1)  # at the face's minimiser x'Gx = rhs'x
-        f[~np.all(x > 0, axis=1)] = np.inf
-        value[which] = f.reshape(len(which), n_batch)
-        x = x.reshape(len(which), n_batch, size)
-        for i, k in enumerate(which):
-            solved[k] = x[i]
-    return solved, value
+        value[which] = _fit_kernels.face_values(c, x, len(which))  # at the face's minimiser x'Gx = rhs'x
+        _fit_kernels.place_solutions(solutions, np.asarray(which), index, x)
+    return solutions, value
 
 
 @functools.cache
@@ -680,12 +716,8 @@ MAX_BUMP_RATIO = 4.0  # an interior range left out spans at most this factor of 
 def refit_wrss(fit: PointFit, ratios: np.ndarray) -> np.ndarray:
     """Per bootstrap draw, the weighted residual sum of squares of the refitted model (the statistic's
     distribution when the model holds)."""
-    basis, sigma = fit.basis, fit.sigma
-    out = np.empty(len(ratios))
-    for b, ratio in enumerate(ratios):
-        draw = fit.model * ratio
-        out[b] = _wrss(basis, draw, sigma, fit.weighted.solve(draw))
-    return out
+    draws = fit.model * ratios
+    return _rows_wrss(fit.basis, draws, fit.sigma, np.array([fit.weighted.solve(draw) for draw in draws]))
 
 
 def goodness_of_fit(fit: PointFit, ratios: np.ndarray) -> dict:
