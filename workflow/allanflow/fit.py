@@ -204,15 +204,17 @@ def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int, cache_dir: st
     # intervals depend on its data and the seed only, never on the other axes fitted beside it
     chi_rngs = [np.random.default_rng(chi_seed) for _ in fits]
     out = [np.empty((n_boot, tau.size)) for _ in fits]
+    grids = [(_AvarOverModel(tau[usable], f.theta, sim_rate, n_sim + 1), _AvarOverModel(tau[short], f.theta, rate_hz, piece + 1))
+             for f in fits]  # fmt: skip
     for b, (record, short_record) in enumerate(unit_records(plan, n_boot, sim_seed, seed, cache_dir)):
-        for f, chi_rng, ratios in zip(fits, chi_rngs, out):
+        for f, chi_rng, ratios, (grid, short_grid) in zip(fits, chi_rngs, out, grids):
             ratios[b] = chi_rng.chisquare(f.edf) / f.edf
             if record is None or not np.any(f.theta > 0):
                 continue
             coefficients = np.sqrt(f.theta)
-            ratios[b, usable] = _avar_over_model(coefficients @ record, tau[usable], f.theta, sim_rate)
+            ratios[b, usable] = grid(coefficients @ record)
             if short_record is not None:
-                ratio = _avar_over_model(coefficients @ short_record, tau[short], f.theta, rate_hz)
+                ratio = short_grid(coefficients @ short_record)
                 ratios[b, short] = 1.0 + (ratio - 1.0) * math.sqrt(piece / n_samples)
     return out
 
@@ -284,15 +286,23 @@ def _unit_phases(rate_hz: float, n: int, rng: np.random.Generator) -> np.ndarray
     return np.stack([rate_to_phase(term_series(term, 1.0, n, rate_hz, rng), 1.0 / rate_hz) for term in TERMS])
 
 
-def _avar_over_model(x: np.ndarray, tau: np.ndarray, theta: np.ndarray, rate_hz: float) -> np.ndarray:
-    """Overlapping AVAR of phase x over the model at each tau, both at tau rounded to whole samples."""
-    from allanflow import _kernels
+class _AvarOverModel:
+    """Overlapping AVAR of a phase over the model at each tau, both at tau rounded to whole samples, for
+    many phases of ``n_phase`` points: what depends on the taus, the model and the length is made once."""
 
-    m_all = np.maximum(np.round(tau * rate_hz).astype(np.int64), 1)
-    ms = np.unique(m_all)
-    tau_m = ms / rate_hz
-    avar = _kernels.overlapping_diff_sums(x, ms, 2) / (x.size - 2 * ms) / (2.0 * tau_m**2)
-    return (avar / (design(tau_m) @ theta))[np.searchsorted(ms, m_all)]
+    def __init__(self, tau: np.ndarray, theta: np.ndarray, rate_hz: float, n_phase: int) -> None:
+        m_all = np.maximum(np.round(tau * rate_hz).astype(np.int64), 1)
+        self.ms = np.unique(m_all)
+        tau_m = self.ms / rate_hz
+        self.terms, self.scale = n_phase - 2 * self.ms, 2.0 * tau_m**2
+        self.model = design(tau_m) @ theta
+        self.where = np.searchsorted(self.ms, m_all)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        from allanflow import _kernels
+
+        avar = _kernels.overlapping_diff_sums(x, self.ms, 2) / self.terms / self.scale
+        return (avar / self.model)[self.where]
 
 
 def _wrss(basis: np.ndarray, avar: np.ndarray, sigma: np.ndarray, theta: np.ndarray) -> float:
