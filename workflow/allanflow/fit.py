@@ -340,27 +340,46 @@ def _rows_wrss(basis: np.ndarray, rows: np.ndarray, sigma: np.ndarray, thetas: n
 
 def profile_excess(w: Weighted, avar, j: int, value: float, best: float) -> float:
     """Increase of the weighted residual sum of squares when term j is held at ``value``."""
-    return _wrss(w.basis, avar, w.sigma, _profile_theta(w, avar, j, value)) - best
+    return _Profile(w, avar, j, best)(value)
+
+
+class _Profile:
+    """``profile_excess(w, avar, j, value, best)`` as a function of ``value``, with what does not depend
+    on the value looked up once (a bisection asks for sixty values)."""
+
+    def __init__(self, w: Weighted, avar: np.ndarray, j: int, best: float) -> None:
+        others, self.rest = w.holding(j)
+        self.others, self.j, self.column, self.avar, self.best = np.array(others), j, w.basis[:, j], avar, best
+        self.basis, self.sigma, self.maxiter = w.basis, w.sigma, 50 * self.rest.scaled.shape[1]
+        self.theta = np.empty(w.basis.shape[1])
+
+    def __call__(self, value: float) -> float:
+        rest = self.rest
+        held = (self.avar - self.column * value) / rest.sigma
+        self.theta[self.others] = nnls_solution(rest.scaled, held, self.maxiter, rest.finite) / rest.scale
+        self.theta[self.j] = value
+        return float(np.sum(((self.basis @ self.theta - self.avar) / self.sigma) ** 2)) - self.best
 
 
 def _profile_bound(w: Weighted, avar, j, theta_hat, best, threshold, upward: bool) -> float:
     """The squared coefficient where the profile excess reaches ``threshold`` (bisection in log)."""
     start = theta_hat[j]
     scale = max(start, 1e-6 * float(np.max(avar) / np.max(w.basis[:, j])))
+    excess = _Profile(w, avar, j, best)
     if not upward:
-        if start == 0 or profile_excess(w, avar, j, 0.0, best) <= threshold:
+        if start == 0 or excess(0.0) <= threshold:
             return 0.0
         lo, hi = 0.0, start
     else:
         hi = scale * 2
         for _ in range(60):
-            if profile_excess(w, avar, j, hi, best) > threshold:
+            if excess(hi) > threshold:
                 break
             hi *= 2
         lo = start
     for _ in range(50):
         mid = 0.5 * (lo + hi)
-        inside = profile_excess(w, avar, j, mid, best) <= threshold
+        inside = excess(mid) <= threshold
         if inside == upward:
             lo = mid
         else:

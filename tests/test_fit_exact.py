@@ -1,0 +1,183 @@
+"""The fit's fast paths give the same bits as the numpy and scipy expressions they stand for.
+
+Each reference below is the straightforward code the fast path replaced (one problem at a time, numpy's
+own element-wise expressions); the outputs of the pipeline are byte for byte those of that code, so every
+comparison here is ``tobytes() ==``, never approximate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from allanflow import _fit_kernels
+from allanflow.fit import (
+    TERMS,
+    Weighted,
+    _AvarOverModel,
+    _faces,
+    _faces_by_size,
+    _nnls_weighted_batch,
+    _Profile,
+    _profile_thetas,
+    _rows_wrss,
+    bootstrap_ratios,
+    design,
+    nnls_solution,
+    point_fit,
+)
+from scipy.optimize import nnls
+
+
+def same(a, b) -> bool:
+    return np.asarray(a).shape == np.asarray(b).shape and np.asarray(a).tobytes() == np.asarray(b).tobytes()
+
+
+def problems(seed: int, n_batch: int = 80, n_tau: int = 42):
+    """Weighted AVAR problems as the bootstrap makes them: the model times chi-squared draws, some terms at 0."""
+    rng = np.random.default_rng(seed)
+    basis = design(np.geomspace(0.01, 3000.0, n_tau))
+    theta = np.array([1e-8, 5e-6, 2e-8, 2e-10, 1e-13]) * rng.uniform(0.0, 2.0, 5) ** 2
+    draws = (basis @ theta) * rng.chisquare(20, (n_batch, n_tau)) / 20
+    sigma = draws * rng.uniform(0.1, 0.5, (n_batch, 1))
+    return basis, theta, draws, sigma
+
+
+def batch_reference(basis, b, sigma):
+    """_nnls_weighted_batch as numpy expressions (the code before the kernels)."""
+    a = basis[None, :, :] / sigma[:, :, None]
+    w = b / sigma
+    scale = np.linalg.norm(a, axis=1)
+    scale[scale == 0] = 1.0
+    a = a / scale[:, None, :]
+    gram = np.matmul(a.transpose(0, 2, 1), a)
+    rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
+    n_batch, p = rhs.shape
+    faces = _faces(p)
+    solved, value = [None] * len(faces), np.empty((len(faces), n_batch))
+    for which, index in _faces_by_size(p):
+        size = index.shape[1]
+        g = gram[:, index[:, :, None], index[:, None, :]].transpose(1, 0, 2, 3).reshape(-1, size, size)
+        c = rhs[:, index].transpose(1, 0, 2).reshape(-1, size, 1)
+        x = np.linalg.solve(g, c)[:, :, 0]
+        f = -np.sum(c[:, :, 0] * x, axis=1)
+        f[~np.all(x > 0, axis=1)] = np.inf
+        value[which] = f.reshape(len(which), n_batch)
+        x = x.reshape(len(which), n_batch, size)
+        for i, k in enumerate(which):
+            solved[k] = x[i]
+    value = np.where(np.isnan(value), np.inf, value)
+    first = np.argmin(value, axis=0)
+    first[value[first, np.arange(n_batch)] >= 0] = -1
+    x_best = np.zeros((n_batch, p))
+    for k in np.unique(first[first >= 0]):
+        rows = first == k
+        x_best[np.ix_(rows, faces[k])] = solved[k][rows]
+    return x_best / scale
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_batched_nnls_gives_the_bits_of_its_numpy_expressions(seed):
+    basis, theta, draws, sigma = problems(seed)
+    assert same(_nnls_weighted_batch(basis, draws, sigma), batch_reference(basis, draws, sigma))
+    others = [i for i in range(len(TERMS)) if i != seed % len(TERMS)]
+    held = basis[:, others]  # the profile's problem: a view of other strides, which numpy sums otherwise
+    assert not held.flags.c_contiguous
+    assert same(_nnls_weighted_batch(held, draws, sigma), batch_reference(held, draws, sigma))
+    contiguous = np.ascontiguousarray(held)
+    assert same(_nnls_weighted_batch(contiguous, draws, sigma), batch_reference(contiguous, draws, sigma))
+
+
+@pytest.mark.parametrize("p", [2, 3, 4, 5, 7])
+def test_scaling_kernel_rounds_as_numpy(p):
+    rng = np.random.default_rng(p)
+    basis = rng.uniform(0.1, 1.0, (37, p)) * 10.0 ** rng.integers(-12, 12, (37, p))
+    basis[:, 0] = 0.0  # a column of zeros keeps its scale 1
+    b, sigma = rng.standard_normal((50, 37)), rng.uniform(0.01, 10.0, (50, 37))
+    a, w, scale = _fit_kernels.scaled_problems(basis, b, sigma)
+    a_ref = basis[None, :, :] / sigma[:, :, None]
+    scale_ref = np.linalg.norm(a_ref, axis=1)
+    scale_ref[scale_ref == 0] = 1.0
+    assert same(scale, scale_ref) and same(w, b / sigma) and same(a, a_ref / scale_ref[:, None, :])
+    assert a.flags.c_contiguous  # the layout the matrix products were given before
+
+
+def test_face_solutions_and_values_as_numpy():
+    basis, _, draws, sigma = problems(11)
+    a, w, _ = _fit_kernels.scaled_problems(basis, draws, sigma)
+    gram = np.matmul(a.transpose(0, 2, 1), a)
+    rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
+    for which, index in _faces_by_size(5):
+        size = index.shape[1]
+        g, c = _fit_kernels.face_systems(gram, rhs, index)
+        assert same(g, gram[:, index[:, :, None], index[:, None, :]].transpose(1, 0, 2, 3).reshape(-1, size, size))
+        assert same(c, rhs[:, index].transpose(1, 0, 2).reshape(-1, size, 1))
+        x = np.linalg.solve(g, c)[:, :, 0]
+        x[::7] = -x[::7]  # some minimisers outside the orthant
+        f = -np.sum(c[:, :, 0] * x, axis=1)
+        f[~np.all(x > 0, axis=1)] = np.inf
+        assert same(_fit_kernels.face_values(c, x, len(which)), f.reshape(len(which), -1))
+
+
+def test_scipy_nnls_called_directly_gives_the_public_functions_solution():
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        w = Weighted(design(np.geomspace(0.01, 3000.0, 30)), rng.uniform(0.5, 2.0, 30) * 1e-4)
+        b = rng.standard_normal(30) * 10.0 ** rng.integers(-3, 3)
+        maxiter = 50 * w.scaled.shape[1]
+        assert same(nnls_solution(w.scaled, b, maxiter, w.finite), nnls(w.scaled, b, maxiter=maxiter)[0])
+    with pytest.raises(ValueError):  # non-finite data: the public function's error, as before
+        nnls_solution(w.scaled, np.full(30, np.nan), maxiter, w.finite)
+
+
+def test_rows_give_the_bits_of_one_problem_at_a_time():
+    basis, theta, draws, sigma_rows = problems(5)
+    sigma = sigma_rows[0]
+    w = Weighted(basis, sigma)
+    thetas = np.array([w.solve(d) for d in draws])
+    one = [float(np.sum(((basis @ t - d) / sigma) ** 2)) for t, d in zip(thetas, draws)]
+    assert same(_rows_wrss(basis, draws, sigma, thetas), one)
+    for j in range(len(TERMS)):
+        others, rest = w.holding(j)
+        reference = []
+        for d in draws:
+            t = np.empty(len(TERMS))
+            t[others] = rest.solve(d - basis[:, j] * theta[j])
+            t[j] = theta[j]
+            reference.append(t)
+        assert same(_profile_thetas(w, draws, j, theta[j]), reference)
+        best = one[0]
+        profile = _Profile(w, draws[0], j, best)
+        for value in (0.0, theta[j], 3.7 * theta[j] + 1e-12):
+            t = np.empty(len(TERMS))
+            t[others] = rest.solve(draws[0] - basis[:, j] * value)
+            t[j] = value
+            assert same(profile(value), float(np.sum(((basis @ t - draws[0]) / sigma) ** 2)) - best)
+
+
+def test_avar_grid_made_once_gives_the_bits_of_the_per_draw_code():
+    from allanflow import _kernels
+
+    rng = np.random.default_rng(2)
+    x = np.cumsum(rng.standard_normal(5001))
+    tau, theta, rate = np.geomspace(0.1, 200.0, 25), np.array([1e-6, 1e-4, 1e-7, 1e-9, 0.0]), 10.0
+    m_all = np.maximum(np.round(tau * rate).astype(np.int64), 1)
+    ms = np.unique(m_all)
+    tau_m = ms / rate
+    avar = _kernels.overlapping_diff_sums(x, ms, 2) / (x.size - 2 * ms) / (2.0 * tau_m**2)
+    assert same(
+        _AvarOverModel(tau, theta, rate, x.size)(x), (avar / (design(tau_m) @ theta))[np.searchsorted(ms, m_all)]
+    )
+
+
+def test_bootstrap_of_fits_sharing_a_simulation_is_unchanged_by_a_cache(tmp_path):
+    from allanflow.allan import allan_deviation
+    from allanflow.simulate import NoiseTerms, noise_series
+
+    fits = []
+    for seed, terms in ((1, NoiseTerms(N=2e-3, K=1e-5)), (2, NoiseTerms(Q=1e-4, N=1e-3, B=2e-4))):
+        y = noise_series(40_000, 20.0, terms, np.random.default_rng(seed))
+        fits.append(point_fit(allan_deviation(y, 20.0, taus=8).rename({"dev": "adev"}).sort("tau_s")))
+    fresh = bootstrap_ratios(fits, 12, seed=3)
+    for _ in range(3):
+        cached = bootstrap_ratios(fits, 12, seed=3, cache_dir=str(tmp_path))
+        assert all(same(c, f) for c, f in zip(cached, fresh))
