@@ -1,0 +1,123 @@
+"""CPU seconds of the fit stage per session, this tree against a baseline tree, in warm processes.
+
+    python benchmarks/bench_fit.py --project /tmp/scale20/many --baseline /tmp/main-2ac0a04 [--sessions 6]
+
+The project is one that ran up to its allan stage (``results/<session>/allan.parquet`` and ``qc.json``,
+e.g. a ``bench_scale.py many`` folder); the baseline a source tree of the code to compare with (``git
+archive <commit> | tar -x -C DIR``). Each contender is one process that imports its tree's stages first,
+as a worker child has them, and runs the ``allanflow fit`` command on every session per round; the rounds
+alternate between the contenders (A B C A B C ...), each figure is the CPU time (time.process_time) of
+one fit, and the noise.json files of every contender must be byte for byte the baseline's. Contenders:
+the baseline, this tree without the bootstrap cache, and this tree with a cache that holds the session
+shape's entry (what every session after the second of a same-shape run sees).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from harness import Timing, machine_line, ratio_line
+
+HERE = Path(__file__).resolve().parent.parent
+
+
+def child(code: str, project: str) -> None:
+    """Serve rounds: read one JSON request a line ({"out": dir, "cache": dir or null}), run every session's
+    fit and answer with the CPU seconds per session."""
+    import importlib
+    import time
+
+    sys.path.insert(0, f"{code}/workflow")
+    import allanflow
+    import yaml
+    from allanflow import worker
+
+    assert allanflow.__file__.startswith(str(Path(code).resolve())), f"{allanflow.__file__} is not under {code}"
+
+    for module in worker.PRELOAD:
+        importlib.import_module(module)
+    from allanflow.cli import main
+    from allanflow.config import resolved, stage_settings
+
+    os.chdir(project)
+    cfg = resolved(yaml.safe_load(open("config.yaml")))
+    for line in sys.stdin:
+        request = json.loads(line)
+        cpu = {}
+        for s in request["sessions"]:
+            settings = json.dumps(stage_settings(cfg, s, "fit"), sort_keys=True)
+            out = Path(request["out"]) / s
+            out.mkdir(parents=True, exist_ok=True)
+            args = ["fit", f"--allan=results/{s}/allan.parquet", f"--qc=results/{s}/qc.json",
+                    f"--settings={settings}", f"--noise={out}/noise.json"]  # fmt: skip
+            if request["cache"]:
+                args.append(f"--cache={request['cache']}")
+            start = time.process_time()
+            main(args, forward=False)
+            cpu[s] = time.process_time() - start
+        print(json.dumps(cpu), flush=True)
+
+
+class Contender:
+    def __init__(self, name: str, code: Path, project: str, cache: str | None, out: Path) -> None:
+        self.name, self.cache, self.out = name, cache, out
+        self.proc = subprocess.Popen([sys.executable, __file__, "--child", str(code), "--project", project],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                     text=True)  # fmt: skip
+        self.runs: list[float] = []
+
+    def round(self, sessions: list[str]) -> dict[str, float]:
+        self.proc.stdin.write(json.dumps({"sessions": sessions, "out": str(self.out), "cache": self.cache}) + "\n")
+        self.proc.stdin.flush()
+        return json.loads(self.proc.stdout.readline())
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--project", required=True)
+    p.add_argument("--baseline", required=True, help="source tree of the code to compare with")
+    p.add_argument("--sessions", type=int, default=6)
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--child", help=argparse.SUPPRESS)
+    a = p.parse_args()
+    if a.child:
+        return child(a.child, a.project)
+    sessions = sorted(d.name for d in (Path(a.project) / "results").iterdir() if (d / "allan.parquet").exists())
+    sessions = sessions[: a.sessions]
+    print(machine_line())
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        contenders = [Contender("baseline", Path(a.baseline), a.project, None, tmp / "baseline"),
+                      Contender("this tree, no cache", HERE, a.project, None, tmp / "nocache"),
+                      Contender("this tree, cache", HERE, a.project, str(tmp / "cache"), tmp / "cache-out")]  # fmt: skip
+        for c in contenders:  # warm-up: lazy imports, numba's caches; the cache contender marks, then writes
+            c.round(sessions[:1])
+        contenders[2].round(sessions[:1])
+        for _ in range(a.repeat):
+            for c in contenders:
+                c.runs += list(c.round(sessions).values())
+        for c in contenders:
+            c.proc.stdin.close()
+            c.proc.wait()
+        base = contenders[0]
+        for c in contenders:
+            same = all((c.out / s / "noise.json").read_bytes() == (base.out / s / "noise.json").read_bytes()
+                       for s in sessions)  # fmt: skip
+            t = Timing(tuple(c.runs))
+            print(f"{c.name}: CPU per fit median {t.median:.3f} s, best {t.best:.3f} s "
+                  f"({len(c.runs)} fits, {len(sessions)} sessions x {a.repeat}); noise.json identical to the baseline: {same}")  # fmt: skip
+        for c in contenders[1:]:
+            print(ratio_line(f"CPU per fit, {c.name}", Timing(tuple(c.runs)), Timing(tuple(base.runs)), "baseline"))
+            print(f"  = {statistics.median(c.runs) / statistics.median(base.runs):.2f} of the baseline's CPU")
+    print(machine_line())
+
+
+if __name__ == "__main__":
+    main()
