@@ -82,13 +82,15 @@ class Contender:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--project", required=True)
-    p.add_argument("--baseline", required=True, help="source tree of the code to compare with")
+    p.add_argument("--baseline", help="source tree of the code to compare with (required)")
     p.add_argument("--sessions", type=int, default=6)
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--child", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.child:
         return child(a.child, a.project)
+    if not a.baseline:
+        p.error("--baseline is required")
     sessions = sorted(d.name for d in (Path(a.project) / "results").iterdir() if (d / "allan.parquet").exists())
     sessions = sessions[: a.sessions]
     print(machine_line())

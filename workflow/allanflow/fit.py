@@ -260,6 +260,7 @@ def _draw_code_version() -> dict:
     """What the unit records' bytes depend on besides the plan: the source of the modules that draw them,
     the libraries and the machine."""
     import hashlib
+    import importlib.util
     import platform
     import sys
 
@@ -267,11 +268,9 @@ def _draw_code_version() -> dict:
     import numba
     import scipy
 
-    from allanflow import _kernels, allan, domain, simcache, simulate
-
     source = hashlib.sha256()
-    for module in (sys.modules[__name__], simulate, allan, _kernels, domain, simcache):
-        with open(module.__file__, "rb") as fh:
+    for module in ("fit", "simulate", "allan", "_kernels", "domain", "simcache"):  # found, not imported
+        with open(importlib.util.find_spec(f"allanflow.{module}").origin, "rb") as fh:
             source.update(fh.read())
     return {"source": source.hexdigest(), "python": sys.version, "numpy": np.__version__, "scipy": scipy.__version__,
             "numba": numba.__version__, "machine": platform.machine(), "cpu": llvmlite.binding.get_host_cpu_name(),
