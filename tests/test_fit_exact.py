@@ -120,11 +120,15 @@ def test_face_solutions_and_values_as_numpy():
 
 def test_scipy_nnls_called_directly_gives_the_public_functions_solution():
     rng = np.random.default_rng(3)
-    for _ in range(300):
+    for trial in range(300):
         w = Weighted(design(np.geomspace(0.01, 3000.0, 30)), rng.uniform(0.5, 2.0, 30) * 1e-4)
+        if trial % 2:
+            w = w.holding(trial % len(TERMS))[1]  # a held term's problem: its basis a Fortran-order view
         b = rng.standard_normal(30) * 10.0 ** rng.integers(-3, 3)
         maxiter = 50 * w.scaled.shape[1]
         assert same(nnls_solution(w.scaled, b, maxiter, w.finite), nnls(w.scaled, b, maxiter=maxiter)[0])
+        fortran = np.asfortranarray(w.scaled)  # not the form the compiled routine takes: the public function
+        assert same(nnls_solution(fortran, b, maxiter, w.finite), nnls(fortran, b, maxiter=maxiter)[0])
     with pytest.raises(ValueError):  # non-finite data: the public function's error, as before
         nnls_solution(w.scaled, np.full(30, np.nan), maxiter, w.finite)
 

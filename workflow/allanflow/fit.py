@@ -48,7 +48,9 @@ class Weighted:
         a = basis / sigma[:, None]
         scale = np.linalg.norm(a, axis=0)
         scale[scale == 0] = 1.0
-        self.basis, self.sigma, self.scaled, self.scale = basis, sigma, a / scale, scale
+        # C order: the layout scipy's nnls converts its matrix to on every call (a held column's basis is a
+        # view in Fortran order)
+        self.basis, self.sigma, self.scaled, self.scale = basis, sigma, np.ascontiguousarray(a / scale), scale
         self.finite = bool(np.isfinite(self.scaled).all())
         self._held: dict[int, tuple[list[int], Weighted]] = {}
 
@@ -65,15 +67,17 @@ class Weighted:
 
 
 def nnls_solution(a: np.ndarray, b: np.ndarray, maxiter: int, a_finite: bool) -> np.ndarray:
-    """``scipy.optimize.nnls(a, b, maxiter=maxiter)[0]`` for a C-contiguous float64 ``a`` (finite when
+    """``scipy.optimize.nnls(a, b, maxiter=maxiter)[0]`` for a float64 matrix ``a`` (finite when
     ``a_finite``) and a float64 vector ``b``.
 
     The public function checks and converts its inputs on every call, which takes three times as long as
     solving these five-column problems, of which a fit solves thousands. Where this scipy has the compiled
-    routine the public function hands its checked inputs to, finite inputs go to it directly: the same
-    routine on the same arrays, so the same solution (tests/test_fit.py holds it to the public one)."""
+    routine the public function hands its checked inputs to, finite inputs already in the form it makes
+    of them (a C-contiguous float64 matrix) go to it directly: the same routine on the same arrays, so the
+    same solution (tests/test_fit_exact.py holds it to the public one)."""
     compiled = _compiled_nnls()
-    if compiled is None or not a_finite or not np.isfinite(b).all():
+    direct = compiled is not None and a_finite and a.dtype == np.float64 and a.flags.c_contiguous
+    if not (direct and b.dtype == np.float64 and b.ndim == 1 and np.isfinite(b).all()):
         from scipy.optimize import nnls  # here, so the report (which only draws the model) does not pay for it
 
         return nnls(a, b, maxiter=maxiter)[0]
