@@ -43,14 +43,16 @@ def problems(seed: int, n_batch: int = 80, n_tau: int = 42):
 
 
 def batch_reference(basis, b, sigma):
-    """_nnls_weighted_batch as numpy expressions (the code before the kernels)."""
+    """_nnls_weighted_batch as numpy expressions (the code before the kernels; a size where some face's
+    matrix is singular face by face)."""
+    from allanflow.fit import _solve_face
+
     a = basis[None, :, :] / sigma[:, :, None]
-    w = b / sigma
     scale = np.linalg.norm(a, axis=1)
     scale[scale == 0] = 1.0
     a = a / scale[:, None, :]
     gram = np.matmul(a.transpose(0, 2, 1), a)
-    rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
+    rhs = np.matmul(a.transpose(0, 2, 1), (b / sigma)[:, :, None])[:, :, 0]
     n_batch, p = rhs.shape
     faces = _faces(p)
     solved, value = [None] * len(faces), np.empty((len(faces), n_batch))
@@ -58,7 +60,10 @@ def batch_reference(basis, b, sigma):
         size = index.shape[1]
         g = gram[:, index[:, :, None], index[:, None, :]].transpose(1, 0, 2, 3).reshape(-1, size, size)
         c = rhs[:, index].transpose(1, 0, 2).reshape(-1, size, 1)
-        x = np.linalg.solve(g, c)[:, :, 0]
+        try:
+            x = np.linalg.solve(g, c)[:, :, 0]
+        except np.linalg.LinAlgError:
+            x = np.concatenate([_solve_face(gram[:, faces[k]][:, :, faces[k]], rhs[:, faces[k], None]) for k in which])
         f = -np.sum(c[:, :, 0] * x, axis=1)
         f[~np.all(x > 0, axis=1)] = np.inf
         value[which] = f.reshape(len(which), n_batch)
@@ -85,6 +90,9 @@ def test_batched_nnls_gives_the_bits_of_its_numpy_expressions(seed):
     assert same(_nnls_weighted_batch(held, draws, sigma), batch_reference(held, draws, sigma))
     contiguous = np.ascontiguousarray(held)
     assert same(_nnls_weighted_batch(contiguous, draws, sigma), batch_reference(contiguous, draws, sigma))
+    degenerate = basis.copy()
+    degenerate[:, seed % len(TERMS)] = 0.0  # singular faces: solved face by face, by pseudo-inverse
+    assert same(_nnls_weighted_batch(degenerate, draws, sigma), batch_reference(degenerate, draws, sigma))
 
 
 @pytest.mark.parametrize("p", [2, 3, 4, 5, 7])
@@ -115,7 +123,14 @@ def test_face_solutions_and_values_as_numpy():
         x[::7] = -x[::7]  # some minimisers outside the orthant
         f = -np.sum(c[:, :, 0] * x, axis=1)
         f[~np.all(x > 0, axis=1)] = np.inf
-        assert same(_fit_kernels.face_values(c, x, len(which)), f.reshape(len(which), -1))
+        value, solutions = np.full((31, gram.shape[0]), 7.0), np.zeros((31, gram.shape[0], 5))
+        _fit_kernels.store_faces(c, x, which, index, value, solutions)
+        assert same(value[which], f.reshape(len(which), -1))
+        placed = solutions[which][:, :, index[0]] if size == 5 else None
+        for i, k in enumerate(which):
+            assert same(solutions[k][:, index[i]], x.reshape(len(which), -1, size)[i])
+            assert not solutions[k][:, [col for col in range(5) if col not in index[i]]].any()
+        assert placed is None or same(placed[0], x)
 
 
 def test_scipy_nnls_called_directly_gives_the_public_functions_solution():

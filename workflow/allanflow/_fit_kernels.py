@@ -63,21 +63,24 @@ def face_systems(gram, rhs, index):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def face_values(c, x, n_faces):  # pragma: no cover - compiled
-    """The objective at each face's minimiser, (faces, B), +inf where it leaves the orthant:
-    ``f = -np.sum(c[:, :, 0] * x, axis=1)`` (a short row: numpy sums it in order),
-    ``f[~np.all(x > 0, axis=1)] = np.inf``, reshaped to (faces, B)."""
-    rows, size = x.shape
-    f = np.empty(rows)
-    for r in range(rows):
-        s = 0.0
-        inside = True
-        for i in range(size):
-            s += c[r, i, 0] * x[r, i]
-            if not x[r, i] > 0:
-                inside = False
-        f[r] = -s if inside else np.inf
-    return f.reshape(n_faces, rows // n_faces)
+def store_faces(c, x, which, index, value, solutions):  # pragma: no cover - compiled
+    """For the faces of one size (positions ``which``, columns ``index`` (faces, size)) and their
+    minimisers x (faces * B, size) of the systems c (faces * B, size, 1): the objective there into
+    ``value`` (all faces, B), ``f = -np.sum(c[:, :, 0] * x, axis=1)`` (a short row: numpy sums it in
+    order) with ``f[~np.all(x > 0, axis=1)] = np.inf``, and x into ``solutions`` (all faces, B, p)."""
+    n_problems = value.shape[1]
+    size = index.shape[1]
+    for f in range(index.shape[0]):
+        for k in range(n_problems):
+            row = f * n_problems + k
+            s = 0.0
+            inside = True
+            for i in range(size):
+                s += c[row, i, 0] * x[row, i]
+                if not x[row, i] > 0:
+                    inside = False
+                solutions[which[f], k, index[f, i]] = x[row, i]
+            value[which[f], k] = -s if inside else np.inf
 
 
 @njit(cache=True)
@@ -100,14 +103,3 @@ def lowest_faces(value, solutions, scale):  # pragma: no cover - compiled
         for c in range(p):
             out[k, c] = out[k, c] / scale[k, c]
     return out
-
-
-@njit(cache=True)
-def place_solutions(solutions, which, index, x):  # pragma: no cover - compiled
-    """Write the solutions x (faces * B, size) of one face size into ``solutions`` (all faces, B, p) at the
-    faces' positions ``which`` and columns ``index`` (faces, size)."""
-    n_problems = solutions.shape[1]
-    for f in range(index.shape[0]):
-        for k in range(n_problems):
-            for i in range(index.shape[1]):
-                solutions[which[f], k, index[f, i]] = x[f * n_problems + k, i]

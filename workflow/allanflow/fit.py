@@ -77,7 +77,8 @@ def nnls_solution(a: np.ndarray, b: np.ndarray, maxiter: int, a_finite: bool) ->
     same solution (tests/test_fit_exact.py holds it to the public one)."""
     compiled = _compiled_nnls()
     direct = compiled is not None and a_finite and a.dtype == np.float64 and a.flags.c_contiguous
-    if not (direct and b.dtype == np.float64 and b.ndim == 1 and np.isfinite(b).all()):
+    # a sum is finite only if every term is (an inf or NaN term makes it inf or NaN): one pass, not two
+    if not (direct and b.dtype == np.float64 and b.ndim == 1 and math.isfinite(np.add.reduce(b))):
         from scipy.optimize import nnls  # here, so the report (which only draws the model) does not pay for it
 
         return nnls(a, b, maxiter=maxiter)[0]
@@ -361,7 +362,8 @@ class _Profile:
         held = (self.avar - self.column * value) / rest.sigma
         self.theta[self.others] = nnls_solution(rest.scaled, held, self.maxiter, rest.finite) / rest.scale
         self.theta[self.j] = value
-        return float(np.sum(((self.basis @ self.theta - self.avar) / self.sigma) ** 2)) - self.best
+        residuals = ((self.basis @ self.theta - self.avar) / self.sigma) ** 2
+        return float(np.add.reduce(residuals)) - self.best  # np.sum's own reduction, without its wrapper
 
 
 def _profile_bound(w: Weighted, avar, j, theta_hat, best, threshold, upward: bool) -> float:
@@ -525,19 +527,18 @@ def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]
             x = np.linalg.solve(g, c)[:, :, 0]
         except np.linalg.LinAlgError:
             x = np.concatenate([_solve_face(gram[:, faces[k]][:, :, faces[k]], rhs[:, faces[k], None]) for k in which])
-        value[which] = _fit_kernels.face_values(c, x, len(which))  # at the face's minimiser x'Gx = rhs'x
-        _fit_kernels.place_solutions(solutions, np.asarray(which), index, x)
+        _fit_kernels.store_faces(c, x, which, index, value, solutions)  # at the face's minimiser x'Gx = rhs'x
     return solutions, value
 
 
 @functools.cache
-def _faces_by_size(p: int) -> tuple[tuple[list[int], np.ndarray], ...]:
+def _faces_by_size(p: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """The faces of each size: their positions in _faces(p) and their columns (faces, size)."""
     faces = _faces(p)
     groups = []
     for size in range(1, p + 1):
         which = [k for k, face in enumerate(faces) if len(face) == size]
-        groups.append((which, np.array([faces[k] for k in which])))
+        groups.append((np.array(which), np.array([faces[k] for k in which])))
     return tuple(groups)
 
 
