@@ -116,7 +116,11 @@ def _read(path: Path, key: dict, shapes, n_items: int) -> Iterator[Item]:
                     item.append(None)
                     continue
                 a = np.empty(shape)
-                if _read_into(fh, a) != a.nbytes:
+                try:
+                    complete = _read_into(fh, a) == a.nbytes
+                except OSError as e:  # an I/O error of the disk: the records are computed instead
+                    raise _Unusable(f"{type(e).__name__}") from None
+                if not complete:
                     raise _Unusable("truncated")
                 got = zlib.crc32(a, got)
                 item.append(a)
