@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,15 +48,15 @@ class Weighted:
         a = basis / sigma[:, None]
         scale = np.linalg.norm(a, axis=0)
         scale[scale == 0] = 1.0
-        self.basis, self.sigma, self.scaled, self.scale = basis, sigma, a / scale, scale
+        # C order: the layout scipy's nnls converts its matrix to on every call (a held column's basis is a
+        # view in Fortran order)
+        self.basis, self.sigma, self.scaled, self.scale = basis, sigma, np.ascontiguousarray(a / scale), scale
+        self.finite = bool(np.isfinite(self.scaled).all())
         self._held: dict[int, tuple[list[int], Weighted]] = {}
 
     def solve(self, avar: np.ndarray) -> np.ndarray:
         """The non-negative squared coefficients that fit ``avar`` best in the weighted sense."""
-        from scipy.optimize import nnls  # here, so the report (which only draws the model) does not pay for it
-
-        theta, _ = nnls(self.scaled, avar / self.sigma, maxiter=50 * self.scaled.shape[1])
-        return theta / self.scale
+        return nnls_solution(self.scaled, avar / self.sigma, 50 * self.scaled.shape[1], self.finite) / self.scale
 
     def holding(self, j: int) -> tuple[list[int], Weighted]:
         """The other columns and their problem, for profiling term j."""
@@ -63,6 +64,37 @@ class Weighted:
             others = [i for i in range(self.basis.shape[1]) if i != j]
             self._held[j] = (others, Weighted(self.basis[:, others], self.sigma))
         return self._held[j]
+
+
+def nnls_solution(a: np.ndarray, b: np.ndarray, maxiter: int, a_finite: bool) -> np.ndarray:
+    """``scipy.optimize.nnls(a, b, maxiter=maxiter)[0]`` for a float64 matrix ``a`` (finite when
+    ``a_finite``) and a float64 vector ``b``.
+
+    The public function checks and converts its inputs on every call, which takes three times as long as
+    solving these five-column problems, of which a fit solves thousands. Where this scipy has the compiled
+    routine the public function hands its checked inputs to, finite inputs already in the form it makes
+    of them (a C-contiguous float64 matrix) go to it directly: the same routine on the same arrays, so the
+    same solution (tests/test_fit_exact.py holds it to the public one)."""
+    compiled = _compiled_nnls()
+    direct = compiled is not None and a_finite and a.dtype == np.float64 and a.flags.c_contiguous
+    # a sum is finite only if every term is (an inf or NaN term makes it inf or NaN): one pass, not two
+    if not (direct and b.dtype == np.float64 and b.ndim == 1 and math.isfinite(np.add.reduce(b))):
+        from scipy.optimize import nnls  # here, so the report (which only draws the model) does not pay for it
+
+        return nnls(a, b, maxiter=maxiter)[0]
+    x, _, info = compiled(a, b, maxiter)
+    if info == 3:
+        raise RuntimeError("Maximum number of iterations reached.")  # what the public function raises
+    return x
+
+
+@functools.cache
+def _compiled_nnls():
+    try:
+        from scipy.optimize._slsqplib import nnls as compiled  # what scipy.optimize.nnls calls (scipy >= 1.15)
+    except ImportError:
+        return None
+    return compiled
 
 
 def _weighted_nnls(basis: np.ndarray, avar: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -146,7 +178,7 @@ def point_fit(table: pl.DataFrame) -> PointFit:
     return PointFit(tau, avar, edf, theta, sigma, rate_hz, n_samples)
 
 
-def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int) -> list[np.ndarray]:
+def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int, cache_dir: str | None = None) -> list[np.ndarray]:
     """Per fit, ``n_boot`` seeded draws of AVAR / model at its taus, shape (n_boot, n_tau), correlated
     across tau as real estimates are. The fits must share taus and record shape (the axes of a session).
 
@@ -160,6 +192,8 @@ def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int) -> list[np.nd
     One simulation serves every fit: each term is simulated once at unit coefficient and the fit's
     series is the sum of those scaled by its coefficients, which has exactly the distribution of a
     record simulated for that fit alone (the terms are independent and the phase is linear in them).
+    Those unit records depend on the record's shape and the seed only: with ``cache_dir`` they are kept
+    there for the next session of the same shape (see :mod:`allanflow.simcache`).
     """
     first = fits[0]
     tau, rate_hz, n_samples = first.tau, first.rate_hz, first.n_samples
@@ -170,24 +204,82 @@ def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int) -> list[np.nd
     short = (m_sim < 1) & usable.any() & (k > 1)
     piece = min(MAX_SIM_POINTS, max(MIN_PIECE_POINTS, 64 * k))
     sim_seed, chi_seed = np.random.SeedSequence(seed).spawn(2)
-    sim_rng = np.random.default_rng(sim_seed)
+    plan = UnitPlan(sim_rate, n_sim if usable.any() else 0, rate_hz, piece if short.any() else 0)
     # every fit draws from its own copy of one stream, and all five terms are always simulated: a fit's
     # intervals depend on its data and the seed only, never on the other axes fitted beside it
     chi_rngs = [np.random.default_rng(chi_seed) for _ in fits]
     out = [np.empty((n_boot, tau.size)) for _ in fits]
-    for b in range(n_boot):
-        record = _unit_phases(sim_rate, n_sim, sim_rng) if usable.any() else None
-        short_record = _unit_phases(rate_hz, piece, sim_rng) if short.any() else None
-        for f, chi_rng, ratios in zip(fits, chi_rngs, out):
+    grids = [(_AvarOverModel(tau[usable], f.theta, sim_rate, n_sim + 1), _AvarOverModel(tau[short], f.theta, rate_hz, piece + 1))
+             for f in fits]  # fmt: skip
+    for b, (record, short_record) in enumerate(unit_records(plan, n_boot, sim_seed, seed, cache_dir)):
+        for f, chi_rng, ratios, (grid, short_grid) in zip(fits, chi_rngs, out, grids):
             ratios[b] = chi_rng.chisquare(f.edf) / f.edf
             if record is None or not np.any(f.theta > 0):
                 continue
             coefficients = np.sqrt(f.theta)
-            ratios[b, usable] = _avar_over_model(coefficients @ record, tau[usable], f.theta, sim_rate)
+            ratios[b, usable] = grid(coefficients @ record)
             if short_record is not None:
-                ratio = _avar_over_model(coefficients @ short_record, tau[short], f.theta, rate_hz)
+                ratio = short_grid(coefficients @ short_record)
                 ratios[b, short] = 1.0 + (ratio - 1.0) * math.sqrt(piece / n_samples)
     return out
+
+
+@dataclass(frozen=True)
+class UnitPlan:
+    """What the bootstrap simulates per draw: a record of n_sim samples at sim_rate (Hz) and a piece of
+    ``piece`` samples at the full rate_hz, each of the five terms at unit coefficient (0: not drawn)."""
+
+    sim_rate: float
+    n_sim: int
+    rate_hz: float
+    piece: int
+
+
+def unit_records(plan: UnitPlan, n_boot: int, sim_seed: np.random.SeedSequence, seed: int,
+                 cache_dir: str | None = None) -> Iterator[tuple[np.ndarray | None, np.ndarray | None]]:  # fmt: skip
+    """Per draw the mean-free unit phases (5, n + 1) of the record and of the piece (None where the
+    plan draws none), from the seeded stream ``sim_seed`` (spawned from ``seed``), cached in ``cache_dir``."""
+    from allanflow import simcache
+
+    def generate():
+        rng = np.random.default_rng(sim_seed)
+        for _ in range(n_boot):
+            record = _unit_phases(plan.sim_rate, plan.n_sim, rng) if plan.n_sim else None
+            short_record = _unit_phases(plan.rate_hz, plan.piece, rng) if plan.piece else None
+            yield record, short_record
+
+    shapes = [
+        (len(TERMS), plan.n_sim + 1) if plan.n_sim else None,
+        (len(TERMS), plan.piece + 1) if plan.piece else None,
+    ]
+    if cache_dir is None or not any(shapes):
+        return generate()
+    key = {"what": "bootstrap unit phases", "seed": seed, "spawn": list(sim_seed.spawn_key), "n_boot": n_boot,
+           "sim_rate": float(plan.sim_rate).hex(), "n_sim": plan.n_sim, "rate_hz": float(plan.rate_hz).hex(),
+           "piece": plan.piece, "code": _draw_code_version()}  # fmt: skip
+    return simcache.cached_stream(cache_dir, key, shapes, n_boot, generate)
+
+
+@functools.cache
+def _draw_code_version() -> dict:
+    """What the unit records' bytes depend on besides the plan: the source of the modules that draw them,
+    the libraries and the machine."""
+    import hashlib
+    import importlib.util
+    import platform
+    import sys
+
+    import llvmlite.binding
+    import numba
+    import scipy
+
+    source = hashlib.sha256()
+    for module in ("fit", "simulate", "allan", "_kernels", "domain", "simcache"):  # found, not imported
+        with open(importlib.util.find_spec(f"allanflow.{module}").origin, "rb") as fh:
+            source.update(fh.read())
+    return {"source": source.hexdigest(), "python": sys.version, "numpy": np.__version__, "scipy": scipy.__version__,
+            "numba": numba.__version__, "machine": platform.machine(), "cpu": llvmlite.binding.get_host_cpu_name(),
+            "byteorder": sys.byteorder}  # fmt: skip
 
 
 def _unit_phases(rate_hz: float, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -198,15 +290,23 @@ def _unit_phases(rate_hz: float, n: int, rng: np.random.Generator) -> np.ndarray
     return np.stack([rate_to_phase(term_series(term, 1.0, n, rate_hz, rng), 1.0 / rate_hz) for term in TERMS])
 
 
-def _avar_over_model(x: np.ndarray, tau: np.ndarray, theta: np.ndarray, rate_hz: float) -> np.ndarray:
-    """Overlapping AVAR of phase x over the model at each tau, both at tau rounded to whole samples."""
-    from allanflow import _kernels
+class _AvarOverModel:
+    """Overlapping AVAR of a phase over the model at each tau, both at tau rounded to whole samples, for
+    many phases of ``n_phase`` points: what depends on the taus, the model and the length is made once."""
 
-    m_all = np.maximum(np.round(tau * rate_hz).astype(np.int64), 1)
-    ms = np.unique(m_all)
-    tau_m = ms / rate_hz
-    avar = _kernels.overlapping_diff_sums(x, ms, 2) / (x.size - 2 * ms) / (2.0 * tau_m**2)
-    return (avar / (design(tau_m) @ theta))[np.searchsorted(ms, m_all)]
+    def __init__(self, tau: np.ndarray, theta: np.ndarray, rate_hz: float, n_phase: int) -> None:
+        m_all = np.maximum(np.round(tau * rate_hz).astype(np.int64), 1)
+        self.ms = np.unique(m_all)
+        tau_m = self.ms / rate_hz
+        self.terms, self.scale = n_phase - 2 * self.ms, 2.0 * tau_m**2
+        self.model = design(tau_m) @ theta
+        self.where = np.searchsorted(self.ms, m_all)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        from allanflow import _kernels
+
+        avar = _kernels.overlapping_diff_sums(x, self.ms, 2) / self.terms / self.scale
+        return (avar / self.model)[self.where]
 
 
 def _wrss(basis: np.ndarray, avar: np.ndarray, sigma: np.ndarray, theta: np.ndarray) -> float:
@@ -223,29 +323,68 @@ def _profile_theta(w: Weighted, avar, j: int, value: float) -> np.ndarray:
     return theta
 
 
+def _profile_thetas(w: Weighted, rows: np.ndarray, j: int, value: float) -> np.ndarray:
+    """:func:`_profile_theta` of each row of ``rows`` (B, n), the same numbers (B, p)."""
+    others, rest_problem = w.holding(j)
+    rhs = (rows - w.basis[:, j] * value) / rest_problem.sigma
+    maxiter = 50 * rest_problem.scaled.shape[1]
+    rest = np.array([nnls_solution(rest_problem.scaled, r, maxiter, rest_problem.finite) for r in rhs])
+    thetas = np.empty((len(rows), w.basis.shape[1]))
+    thetas[:, others] = rest / rest_problem.scale
+    thetas[:, j] = value
+    return thetas
+
+
+def _rows_wrss(basis: np.ndarray, rows: np.ndarray, sigma: np.ndarray, thetas: np.ndarray) -> np.ndarray:
+    """:func:`_wrss` of each row of ``rows`` (B, n) and ``thetas`` (B, p), the same numbers: a stack of
+    matrix-vector products (not one matrix product, whose sums run in another order) and a sum per row."""
+    model = np.matmul(basis, thetas[:, :, None])[:, :, 0]
+    return np.sum(((model - rows) / sigma) ** 2, axis=1)
+
+
 def profile_excess(w: Weighted, avar, j: int, value: float, best: float) -> float:
     """Increase of the weighted residual sum of squares when term j is held at ``value``."""
-    return _wrss(w.basis, avar, w.sigma, _profile_theta(w, avar, j, value)) - best
+    return _Profile(w, avar, j, best)(value)
+
+
+class _Profile:
+    """``profile_excess(w, avar, j, value, best)`` as a function of ``value``, with what does not depend
+    on the value looked up once (a bisection asks for sixty values)."""
+
+    def __init__(self, w: Weighted, avar: np.ndarray, j: int, best: float) -> None:
+        others, self.rest = w.holding(j)
+        self.others, self.j, self.column, self.avar, self.best = np.array(others), j, w.basis[:, j], avar, best
+        self.basis, self.sigma, self.maxiter = w.basis, w.sigma, 50 * self.rest.scaled.shape[1]
+        self.theta = np.empty(w.basis.shape[1])
+
+    def __call__(self, value: float) -> float:
+        rest = self.rest
+        held = (self.avar - self.column * value) / rest.sigma
+        self.theta[self.others] = nnls_solution(rest.scaled, held, self.maxiter, rest.finite) / rest.scale
+        self.theta[self.j] = value
+        residuals = ((self.basis @ self.theta - self.avar) / self.sigma) ** 2
+        return float(np.add.reduce(residuals)) - self.best  # np.sum's own reduction, without its wrapper
 
 
 def _profile_bound(w: Weighted, avar, j, theta_hat, best, threshold, upward: bool) -> float:
     """The squared coefficient where the profile excess reaches ``threshold`` (bisection in log)."""
     start = theta_hat[j]
     scale = max(start, 1e-6 * float(np.max(avar) / np.max(w.basis[:, j])))
+    excess = _Profile(w, avar, j, best)
     if not upward:
-        if start == 0 or profile_excess(w, avar, j, 0.0, best) <= threshold:
+        if start == 0 or excess(0.0) <= threshold:
             return 0.0
         lo, hi = 0.0, start
     else:
         hi = scale * 2
         for _ in range(60):
-            if profile_excess(w, avar, j, hi, best) > threshold:
+            if excess(hi) > threshold:
                 break
             hi *= 2
         lo = start
     for _ in range(50):
         mid = 0.5 * (lo + hi)
-        inside = profile_excess(w, avar, j, mid, best) <= threshold
+        inside = excess(mid) <= threshold
         if inside == upward:
             lo = mid
         else:
@@ -272,11 +411,10 @@ def profile_intervals(fit: PointFit, ratios: np.ndarray) -> dict[str, dict]:
     :func:`_retested_bound`.
     """
     basis, theta, sigma, model, w = fit.basis, fit.theta, fit.sigma, fit.model, fit.weighted
-    excess = np.empty((len(ratios), len(TERMS)))
-    for b, ratio in enumerate(ratios):
-        draw = model * ratio
-        best = _wrss(basis, draw, sigma, w.solve(draw))
-        excess[b] = [profile_excess(w, draw, j, theta[j], best) for j in range(len(TERMS))]
+    draws = model * ratios
+    best = _rows_wrss(basis, draws, sigma, np.array([w.solve(draw) for draw in draws]))
+    excess = np.column_stack([_rows_wrss(basis, draws, sigma, _profile_thetas(w, draws, j, theta[j])) - best
+                              for j in range(len(TERMS))])  # fmt: skip
     thresholds = np.percentile(excess, 100 * CONFIDENCE, axis=0)
     best = _wrss(basis, fit.avar, sigma, theta)
     dominant = dominant_terms(fit.tau, theta)
@@ -348,25 +486,21 @@ def _nnls_weighted_batch(basis: np.ndarray, b: np.ndarray, sigma: np.ndarray) ->
     ``sigma`` (B, n) one problem; returns x (B, p). Exact for few columns: every face of the orthant is
     solved from the normal equations of the column-scaled problem and the lowest feasible face kept (the
     optimum is the unconstrained minimiser on its own face, and no feasible point is lower)."""
-    a = basis[None, :, :] / sigma[:, :, None]
-    w = b / sigma
-    scale = np.linalg.norm(a, axis=1)  # (B, p)
-    scale[scale == 0] = 1.0
-    a = a / scale[:, None, :]
+    from allanflow import _fit_kernels
+
+    if basis.flags.c_contiguous and basis.shape[1] > 1:
+        a, w, scale = _fit_kernels.scaled_problems(basis, b, sigma)
+    else:  # numpy lays a out after the basis and sums its norms in that layout's order: its own expressions
+        a = basis[None, :, :] / sigma[:, :, None]
+        w = b / sigma
+        scale = np.linalg.norm(a, axis=1)  # (B, p)
+        scale[scale == 0] = 1.0
+        a = a / scale[:, None, :]
     gram = np.matmul(a.transpose(0, 2, 1), a)
     rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
-    n_batch, p = rhs.shape
-    faces = _faces(p)
-    solved, value = _solve_faces(gram, rhs, faces)
+    solutions, value = _solve_faces(gram, rhs, _faces(rhs.shape[1]))
     # the lowest feasible face, below x = 0 (objective 0); of equal optima the first face in mask order
-    value = np.where(np.isnan(value), np.inf, value)
-    first = np.argmin(value, axis=0)
-    first[value[first, np.arange(n_batch)] >= 0] = -1
-    x_best = np.zeros((n_batch, p))
-    for k in np.unique(first[first >= 0]):
-        rows = first == k
-        x_best[np.ix_(rows, faces[k])] = solved[k][rows]
-    return x_best / scale
+    return _fit_kernels.lowest_faces(value, solutions, scale)
 
 
 @functools.cache
@@ -375,41 +509,36 @@ def _faces(p: int) -> tuple[list[int], ...]:
     return tuple([i for i in range(p) if mask >> i & 1] for mask in range(1, 2**p))
 
 
-def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]) -> tuple[list, np.ndarray]:
-    """Per face, the minimiser (B, len(face)) of each problem's normal equations on it, and the
-    objective x'Gx - 2 rhs'x there (faces, B), +inf where the minimiser leaves the orthant.
+def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Per face, the minimiser of each problem's normal equations on it (faces, B, p; 0 off the face),
+    and the objective x'Gx - 2 rhs'x there (faces, B), +inf where the minimiser leaves the orthant.
 
     The faces of one size are solved in one call (LAPACK solves each matrix of a stack on its own, so
     this gives the same numbers as a call per face); a size where some matrix is singular goes face by
     face, and a face where one is, by pseudo-inverse."""
-    n_batch = rhs.shape[0]
-    solved: list = [None] * len(faces)
+    from allanflow import _fit_kernels
+
+    n_batch, p = rhs.shape
+    solutions = np.zeros((len(faces), n_batch, p))
     value = np.empty((len(faces), n_batch))
-    for which, index in _faces_by_size(gram.shape[1]):
-        size = index.shape[1]
-        g = gram[:, index[:, :, None], index[:, None, :]].transpose(1, 0, 2, 3).reshape(-1, size, size)
-        c = rhs[:, index].transpose(1, 0, 2).reshape(-1, size, 1)
+    for which, index in _faces_by_size(p):
+        g, c = _fit_kernels.face_systems(gram, rhs, index)
         try:
             x = np.linalg.solve(g, c)[:, :, 0]
         except np.linalg.LinAlgError:
             x = np.concatenate([_solve_face(gram[:, faces[k]][:, :, faces[k]], rhs[:, faces[k], None]) for k in which])
-        f = -np.sum(c[:, :, 0] * x, axis=1)  # at the face's minimiser x'Gx = rhs'x
-        f[~np.all(x > 0, axis=1)] = np.inf
-        value[which] = f.reshape(len(which), n_batch)
-        x = x.reshape(len(which), n_batch, size)
-        for i, k in enumerate(which):
-            solved[k] = x[i]
-    return solved, value
+        _fit_kernels.store_faces(c, x, which, index, value, solutions)  # at the face's minimiser x'Gx = rhs'x
+    return solutions, value
 
 
 @functools.cache
-def _faces_by_size(p: int) -> tuple[tuple[list[int], np.ndarray], ...]:
+def _faces_by_size(p: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """The faces of each size: their positions in _faces(p) and their columns (faces, size)."""
     faces = _faces(p)
     groups = []
     for size in range(1, p + 1):
         which = [k for k, face in enumerate(faces) if len(face) == size]
-        groups.append((which, np.array([faces[k] for k in which])))
+        groups.append((np.array(which), np.array([faces[k] for k in which])))
     return tuple(groups)
 
 
@@ -500,7 +629,8 @@ def term_units(axis: str) -> dict[str, str]:
     return ACCEL_UNITS if is_accel(axis) else GYRO_UNITS
 
 
-def fit_session(table: pl.DataFrame, seed: int = 0, filter_tau_s: dict[str, float] | None = None) -> dict:
+def fit_session(table: pl.DataFrame, seed: int = 0, filter_tau_s: dict[str, float] | None = None,
+                cache_dir: str | None = None) -> dict:  # fmt: skip
     """All axes of one session: ``{"axes": {axis: {term: {...}}}, "methods": {...}, "fit_quality": {...}}``
     in SI units; ``filter_tau_s``: per axis the time constant (s) of a low-pass filter the checks found.
 
@@ -508,7 +638,7 @@ def fit_session(table: pl.DataFrame, seed: int = 0, filter_tau_s: dict[str, floa
     axis is fitted over the tau range its model holds (see :func:`checked_fits`).
     """
     rows = {a: table.filter(pl.col("axis") == a).sort("tau_s") for a in table["axis"].unique(maintain_order=True)}
-    fits, ratios, quality = checked_fits(dict(rows), seed, filter_tau_s or {})
+    fits, ratios, quality = checked_fits(dict(rows), seed, filter_tau_s or {}, cache_dir)
     axes: dict[str, dict] = {}
     methods: dict[str, dict] = {"slopes": {}, "paper": {}}
     for axis, axis_rows in rows.items():
@@ -528,7 +658,7 @@ def _same_shape(fits: dict[str, PointFit]) -> list[list[str]]:
     return list(groups.values())
 
 
-def run(allan_path: str, qc_path: str, settings: dict, noise_out: str) -> dict:
+def run(allan_path: str, qc_path: str, settings: dict, noise_out: str, cache_dir: str | None = None) -> dict:
     """The fit stage: allan.parquet (+ qc.json: the output filter, the temperature coefficients) ->
     noise.json, the methods of ``fit.methods`` beside the IEEE fit, which is always made (the estimator
     files come from it, see exports.py)."""
@@ -551,7 +681,7 @@ def run(allan_path: str, qc_path: str, settings: dict, noise_out: str) -> dict:
     noise = {"session": settings["session"], "sensor": settings["sensor_id"], "confidence": CONFIDENCE,
              "method": "ieee", "status": "pass", "axes": {}}  # fmt: skip
     noise |= fit_session(table.filter(~pl.col("axis").is_in(flat)), seed=int(settings["fit"]["seed"]),
-                         filter_tau_s=qc.filter_time_constant_s)  # fmt: skip
+                         filter_tau_s=qc.filter_time_constant_s, cache_dir=cache_dir)  # fmt: skip
     if flat:
         noise["excluded_axes"] = {axis: "zero Allan deviation at some tau (constant output)" for axis in flat}
     wanted = settings["fit"]["methods"]
@@ -619,12 +749,8 @@ MAX_BUMP_RATIO = 4.0  # an interior range left out spans at most this factor of 
 def refit_wrss(fit: PointFit, ratios: np.ndarray) -> np.ndarray:
     """Per bootstrap draw, the weighted residual sum of squares of the refitted model (the statistic's
     distribution when the model holds)."""
-    basis, sigma = fit.basis, fit.sigma
-    out = np.empty(len(ratios))
-    for b, ratio in enumerate(ratios):
-        draw = fit.model * ratio
-        out[b] = _wrss(basis, draw, sigma, fit.weighted.solve(draw))
-    return out
+    draws = fit.model * ratios
+    return _rows_wrss(fit.basis, draws, fit.sigma, np.array([fit.weighted.solve(draw) for draw in draws]))
 
 
 def goodness_of_fit(fit: PointFit, ratios: np.ndarray) -> dict:
@@ -749,7 +875,8 @@ def white_region(tau: np.ndarray, adev: np.ndarray) -> tuple[float, float] | Non
     return best
 
 
-def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[str, float]) -> tuple[dict, dict, dict]:
+def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[str, float],
+                 cache_dir: str | None = None) -> tuple[dict, dict, dict]:  # fmt: skip
     """Per axis (``rows`` is updated to the kept rows) the fit over the range its model holds, its bootstrap ratios and its fit quality
     (excluded ranges, goodness of fit); see the section comment above."""
     by_kind: dict[str, float] = {}  # one filter per sensor kind: its axes keep one tau set, one bootstrap
@@ -761,7 +888,7 @@ def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[st
         rows[axis] = r.filter(pl.Series(keep)) if excluded else r
         quality[axis] = {"excluded": excluded}
     fits = {axis: point_fit(r) for axis, r in rows.items()}
-    ratios = _grouped_ratios(fits, seed)
+    ratios = _grouped_ratios(fits, seed, cache_dir)
     redo: dict[str, pl.DataFrame] = {}
     for axis, r in rows.items():
         gof = quality[axis]["gof"] = goodness_of_fit(fits[axis], ratios[axis])
@@ -774,7 +901,7 @@ def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[st
     if redo:
         refits = {axis: point_fit(r) for axis, r in redo.items()}
         fits |= refits
-        ratios |= _grouped_ratios(refits, seed)
+        ratios |= _grouped_ratios(refits, seed, cache_dir)
         for axis in redo:
             quality[axis]["gof"] = goodness_of_fit(fits[axis], ratios[axis])
     for axis, q in quality.items():
@@ -783,10 +910,10 @@ def checked_fits(rows: dict[str, pl.DataFrame], seed: int, filter_tau_s: dict[st
     return fits, ratios, quality
 
 
-def _grouped_ratios(fits: dict[str, PointFit], seed: int) -> dict[str, np.ndarray]:
+def _grouped_ratios(fits: dict[str, PointFit], seed: int, cache_dir: str | None = None) -> dict[str, np.ndarray]:
     ratios: dict[str, np.ndarray] = {}
     for group in _same_shape(fits):
-        ratios |= dict(zip(group, bootstrap_ratios([fits[a] for a in group], N_BOOT, seed)))
+        ratios |= dict(zip(group, bootstrap_ratios([fits[a] for a in group], N_BOOT, seed, cache_dir)))
     return ratios
 
 
