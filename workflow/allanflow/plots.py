@@ -14,6 +14,7 @@ import numpy as np
 import polars as pl
 from matplotlib.figure import Figure  # not pyplot: no GUI state to keep, and half a second less per job
 
+from allanflow import ticks
 from allanflow.domain import TERMS, kind_of
 
 OKABE_ITO = ["#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442", "#000000"]
@@ -50,7 +51,9 @@ def png(fig, left: float = 0.75, right: float = 0.15, bottom: float = 0.5, top: 
     """The figure as PNG bytes, laid out with fixed margins and gaps between panels (inches).
 
     Fixed, not "tight": a tight layout measures every tick label of every panel before drawing, which
-    costs as much as the drawing itself, and these figures have known labels.
+    costs as much as the drawing itself, and these figures have known labels. Each panel builds only
+    the ticks it draws, and its unlabelled minor ticks as one line of marks (:mod:`allanflow.ticks`:
+    the same bytes, two thirds fewer matplotlib objects).
     """
     width, height = fig.get_size_inches()
     rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
@@ -58,9 +61,23 @@ def png(fig, left: float = 0.75, right: float = 0.15, bottom: float = 0.5, top: 
     panel_h = (height - bottom - top - (rows - 1) * gap_y) / rows
     fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
                         wspace=gap_x / panel_w, hspace=gap_y / panel_h)  # fmt: skip
+    for ax in fig.axes:
+        ticks.lighten(ax)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=90, metadata={"Software": None})
     return buffer.getvalue()
+
+
+def warm_up() -> None:
+    """Draw a small log-log panel with the texts of a report (tick labels in mathtext, a legend, an
+    annotation, in each font size used), so that the fonts and the mathtext parser are loaded."""
+    fig, axs = panels(1, 1, 3.0, 2.0)
+    ax = axs[0, 0]
+    ax.loglog([0.01, 100.0], [1e-4, 1e-2], "o", label="τ")
+    ax.annotate("N", (1.0, 1e-3), fontsize=7)
+    ax.set_title("ax")
+    ax.legend(fontsize=6)
+    png(fig)
 
 
 def envelope(t: np.ndarray, y: np.ndarray, columns: int = MAX_COLUMNS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -148,11 +165,12 @@ def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, exclud
         terms = noise_axes.get(axis)
         if terms:
             fine = np.geomspace(tau[0], tau[-1], 200)
+            # log-log from the fit's line on: plot() then adds lines (loglog() sets both scales anew)
             ax.loglog(fine, model_fn(fine, {t: terms[t]["value"] for t in TERMS}), color="black", lw=1.2, label="fit")
             for term in TERMS:
                 if terms[term]["identifiable"] and terms[term]["value"] > 0:
-                    ax.loglog(fine, term_fn(fine, term, terms[term]["value"]), ls=TERM_STYLE[term], lw=0.9,
-                              color="#555555", label=term)  # fmt: skip
+                    ax.plot(fine, term_fn(fine, term, terms[term]["value"]), ls=TERM_STYLE[term], lw=0.9,
+                            color="#555555", label=term)  # fmt: skip
             _bound_bands(ax, fine, terms, term_fn, ylim[0])
             _mark_terms(ax, tau, dev, terms)
         ax.set_xscale("log")
@@ -168,13 +186,14 @@ def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, exclud
 
 
 def _bound_bands(ax, fine: np.ndarray, terms: dict, term_fn, floor: float) -> None:
-    """A term the record cannot resolve is a band: it lies somewhere below its 95 % upper bound's line."""
+    """A term the record cannot resolve is a band: it lies somewhere below its 95 % upper bound's line
+    (on a panel already log-log)."""
     for term in TERMS:
         c = terms[term]
         if not c["identifiable"] and c["hi"] > 0:
             top = term_fn(fine, term, c["hi"])
             ax.fill_between(fine, np.full_like(fine, floor), top, color="#bbbbbb", alpha=0.18, lw=0)
-            ax.loglog(fine, top, ls=TERM_STYLE[term], lw=0.7, color="#aaaaaa", label=f"{term} < bound")
+            ax.plot(fine, top, ls=TERM_STYLE[term], lw=0.7, color="#aaaaaa", label=f"{term} < bound")
 
 
 def _mark_terms(ax, tau: np.ndarray, dev: np.ndarray, terms: dict) -> None:

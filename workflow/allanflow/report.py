@@ -6,6 +6,7 @@ autoescaping; figures are PNG data URIs.
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -24,8 +25,10 @@ from allanflow.status import session_status, status_reasons
 from allanflow.units import GYRO_DISPLAY_UNITS, STANDARD_GRAVITY, STUDY_UNITS
 
 
+@functools.cache
 def environment() -> jinja2.Environment:
-    """Templates from the installed package (importlib.resources), autoescaped."""
+    """Templates from the installed package (importlib.resources), autoescaped; one per process, so
+    that each template is compiled once (jinja2 keeps the compiled ones)."""
     env = jinja2.Environment(
         loader=jinja2.PackageLoader("allanflow", "templates"),
         autoescape=jinja2.select_autoescape(["html", "j2"], default=True),
@@ -169,6 +172,15 @@ def render_session(
         "study": session_replay(settings, noise),
     }
     return environment().get_template("session.html.j2").render(**context)
+
+
+def warm_up() -> None:
+    """What the first report of a process pays once: the page templates compiled, the figures' fonts
+    and matplotlib's mathtext parser loaded (:func:`allanflow.plots.warm_up`). For a process that forks
+    a child per report (the worker): each child starts with them, a tenth of a second less per report."""
+    for name in ("session.html.j2", "comparison.html.j2"):
+        environment().get_template(name)
+    plots.warm_up()
 
 
 def run(

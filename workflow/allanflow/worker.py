@@ -203,6 +203,9 @@ def warm_up() -> None:
     from PIL import Image
 
     Image.init()  # the image plugins, which the first savefig loads
+    from allanflow import report
+
+    report.warm_up()  # the page templates, the figures' fonts and mathtext parser: 0.1 s per report
     from numba.core.registry import cpu_target
 
     cpu_target.target_context.refresh()  # numba's typing registries: a third of a second per process
