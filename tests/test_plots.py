@@ -115,3 +115,13 @@ def test_labels_are_formatted_among_the_ticks_beyond_the_view_too(plain):
 
     lighter, reference = plain(figure)
     assert lighter == reference
+
+
+def test_an_inner_panel_of_a_shared_axis_builds_one_tick_for_its_axis():
+    fig, axs = plots.panels(2, 1, 4.0, 3.0, sharex=True)
+    for ax in axs[:, 0]:
+        ax.plot([0.0, 2.0], [0.0, 1.0])
+    axs[-1, 0].set_xlabel("time [h]")
+    plots.png(fig)
+    assert len(axs[0, 0].xaxis.majorTicks) == 1  # drawn at each location in turn
+    assert len(axs[-1, 0].xaxis.majorTicks) > 3  # labelled: matplotlib's own ticks

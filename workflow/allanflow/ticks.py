@@ -9,7 +9,9 @@ builds, never what it draws:
 - major ticks only where they are drawn (:class:`InView`), labelled as if every tick the locator
   returns were there (:class:`FormattedAsAll`: a linear axis' number format and offset depend on all);
 - the unlabelled minor ticks of an axis as one line of tick marks (:class:`MinorTickMarks`), drawn
-  where the axis draws its minor ticks, in the same order, with the same marker.
+  where the axis draws its minor ticks, in the same order, with the same marker;
+- the major ticks of an axis without any label (the inner panels of a shared x axis) as one Tick
+  drawn at each location (:class:`UnlabelledTicks`).
 
 A panel where this could move a pixel keeps matplotlib's own ticks (see :func:`_marks_draw_as_ticks`).
 The PNG bytes are plain matplotlib's (``tests/test_plots.py`` draws both and compares them).
@@ -35,11 +37,28 @@ def lighten(ax) -> None:
     for axis in (ax.xaxis, ax.yaxis):
         axis.get_view_interval()  # settle the autoscaled limits before the locators change
         _only_drawn_majors(axis)
-    marked = [axis for axis in (ax.xaxis, ax.yaxis) if _marks_draw_as_ticks(axis)]
-    if ax.xaxis in marked:  # matplotlib draws the x axis, then the y axis: the marks go in between
-        ax.yaxis.set_zorder(np.nextafter(np.nextafter(ax.xaxis.get_zorder(), np.inf), np.inf))
-    for axis in marked:
-        ax.add_artist(MinorTickMarks(axis))
+    drawers = {axis: _drawers(axis) for axis in (ax.xaxis, ax.yaxis)}
+    z = ax.xaxis.get_zorder()
+    for axis in (ax.xaxis, ax.yaxis):  # matplotlib draws the x axis, then the y axis: each one's
+        if axis.get_zorder() < z:  # drawers go right after it, before the next axis
+            axis.set_zorder(z)
+        z = axis.get_zorder()
+        for drawer in drawers[axis]:
+            z = np.nextafter(z, np.inf)
+            drawer.set_zorder(z)
+            ax.add_artist(drawer)
+        z = np.nextafter(z, np.inf) if drawers[axis] else z
+
+
+def _drawers(axis) -> list[Artist]:
+    """What draws the ticks of ``axis`` matplotlib is told not to build (in drawing order)."""
+    if not (axis.axes.axison and axis.get_visible()):
+        return []
+    if _unlabelled(axis):
+        return [UnlabelledTicks(axis)]
+    if _marks_draw_as_ticks(axis):
+        return [MinorTickMarks(axis)]
+    return []
 
 
 def drawn(axis, locs, slack: float = DRAWN_SLACK) -> np.ndarray:
@@ -116,8 +135,8 @@ class MinorTickMarks(Artist):
     """The minor ticks of ``axis`` as one line of tick marks: where the minor ticks carry no label,
     each draws only its mark, and one marker line in the marks' style draws the same pixels.
 
-    Drawn right after its axis (``zorder``), where matplotlib draws the minor ticks: after the major
-    ticks; only the axis' own label, which never meets a tick mark, now comes before them.
+    Drawn right after its axis, where matplotlib draws the minor ticks: after the major ticks; only
+    the axis' own label, which never meets a tick mark, now comes before them.
     """
 
     def __init__(self, axis):
@@ -126,7 +145,6 @@ class MinorTickMarks(Artist):
         self.marks = Line2D([], [])
         self.marks.update_from(axis.minorTicks[0].tick1line)  # marker, size, width, colour, transform
         self.marks.set_figure(axis.get_figure(root=False))
-        self.set_zorder(np.nextafter(axis.get_zorder(), np.inf))
         side = "bottom" if axis.axis_name == "x" else "left"
         axis.set_tick_params(which="minor", **{side: False, f"label{side}": False})  # no Tick built
 
@@ -137,6 +155,42 @@ class MinorTickMarks(Artist):
         self.marks.set_data((locs, level) if self.axis.axis_name == "x" else (level, locs))
         self.marks.draw(renderer)
         self.stale = False
+
+
+class UnlabelledTicks(Artist):
+    """The major ticks of an axis that shows no tick label and no axis label (an inner panel of a
+    column sharing its x axis): the axis' first Tick drawn at each location in turn, the grid line and
+    mark of each as matplotlib draws them from a Tick per location."""
+
+    def __init__(self, axis):
+        super().__init__()
+        self.axis = axis
+        self.tick = axis.majorTicks[0]
+        shown = [(artist, artist.get_visible()) for artist in self.tick.get_children()]
+        names = ("bottom", "top") if axis.axis_name == "x" else ("left", "right")
+        axis.set_tick_params(which="major", **{name: False for name in names})  # no Tick built
+        axis.grid(False, which="major")
+        for artist, visible in shown:  # the drawn Tick keeps its looks
+            artist.set_visible(visible)
+
+    def draw(self, renderer):
+        locs = np.asarray(self.axis.get_majorticklocs())
+        for loc in locs[drawn(self.axis, locs)]:
+            self.tick.update_position(loc)
+            self.tick.draw(renderer)
+        self.stale = False
+
+
+def _unlabelled(axis) -> bool:
+    """Whether nothing of ``axis`` but its major ticks' marks and grid lines depends on its ticks: no
+    tick label, no axis label (whose place the marks' length sets), no minor ticks."""
+    tick = axis.majorTicks[0]
+    return (
+        not isinstance(axis.get_major_locator(), NullLocator)
+        and isinstance(axis.get_minor_locator(), NullLocator)
+        and not (tick.label1.get_visible() or tick.label2.get_visible())
+        and not (axis.label.get_visible() and axis.label.get_text())
+    )
 
 
 def _marks_draw_as_ticks(axis) -> bool:
