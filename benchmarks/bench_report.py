@@ -1,0 +1,93 @@
+"""The report stage's CPU per session, as the worker's children pay it: each report runs in a child
+forked from a process that imported every stage and warmed up as the worker does, once with the
+figures' lighter ticks (``allanflow.ticks``) and once with matplotlib's own (the baseline, measured in
+the same run, interleaved). The two pages must be byte-identical; the script says so or fails.
+
+    nice python benchmarks/bench_report.py --project . --sessions mpu6050_a a302ex_a [--repeat 3]
+
+``--project`` is a folder where the pipeline has run (its ``config.yaml`` and ``results/``), e.g. the
+demo, or the one ``bench_scale.py many`` makes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import hashlib
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import interleaved, machine_line, ratio_line  # noqa: E402
+
+
+def report_in_child(project: Path, session: str, out: Path, plain_ticks: bool) -> float:
+    """Run the report of ``session`` in a forked child; its CPU seconds (user + system)."""
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            from allanflow import cli, ticks
+
+            if plain_ticks:
+                ticks.lighten = lambda ax: None
+            r = project / "results" / session
+            code = cli.main(
+                ["report", f"--settings={settings(project, session)}", f"--samples={r}/samples.parquet",
+                 f"--rejects={r}/rejects.csv", f"--qc={r}/qc.json", f"--allan={r}/allan.parquet",
+                 f"--noise={r}/noise.json", f"--out={out}"],
+                forward=False,
+            )  # fmt: skip
+        finally:
+            os._exit(code or 0)
+    _, status, usage = os.wait4(pid, 0)
+    if status != 0:
+        raise SystemExit(f"the report of {session} failed (status {status})")
+    return usage.ru_utime + usage.ru_stime
+
+
+def settings(project: Path, session: str) -> str:
+    import yaml
+    from allanflow.config import resolved, stage_settings
+
+    config = resolved(yaml.safe_load((project / "config.yaml").read_text()))
+    return json.dumps(stage_settings(config, session, "report"), sort_keys=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--project", type=Path, default=Path("."))
+    parser.add_argument("--sessions", nargs="+", required=True)
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    from allanflow import worker
+
+    worker.warm_up()  # what the worker does before its first fork
+    print(machine_line())
+    with tempfile.TemporaryDirectory() as tmp:
+        for session in args.sessions:
+            pages = {name: Path(tmp) / f"{session}-{name}.html" for name in ("lighter", "plain")}
+            timings = interleaved(
+                {
+                    "lighter ticks": functools.partial(report_in_child, args.project, session, pages["lighter"], False),
+                    "matplotlib's ticks": functools.partial(
+                        report_in_child, args.project, session, pages["plain"], True
+                    ),
+                },
+                args.repeat,
+            )
+            digests = {name: hashlib.sha256(page.read_bytes()).hexdigest() for name, page in pages.items()}
+            if digests["lighter"] != digests["plain"]:
+                raise SystemExit(f"{session}: the pages differ ({digests})")
+            for name, timing in timings.items():
+                print(f"{session} {name}: CPU {timing.text()}")
+            ours, baseline = timings["lighter ticks"], timings["matplotlib's ticks"]
+            print(ratio_line(f"{session} report CPU", ours, baseline, "matplotlib's ticks"))
+            print(f"{session}: the two pages are byte-identical (sha256 {digests['lighter'][:16]}...)")
+
+
+if __name__ == "__main__":
+    main()
