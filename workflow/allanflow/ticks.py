@@ -20,7 +20,7 @@ The PNG bytes are plain matplotlib's (``tests/test_plots.py`` draws both and com
 from __future__ import annotations
 
 import numpy as np
-from matplotlib.artist import Artist
+from matplotlib.artist import Artist, allow_rasterization
 from matplotlib.lines import Line2D
 from matplotlib.ticker import Formatter, Locator, LogFormatter, NullLocator, ScalarFormatter
 
@@ -34,6 +34,8 @@ POSITION_FREE = (ScalarFormatter, LogFormatter)
 
 def lighten(ax) -> None:
     """Build only the ticks the panel ``ax`` draws; call once, after the panel is complete."""
+    if any(isinstance(artist, (MinorTickMarks, UnlabelledTicks)) for artist in ax.get_children()):
+        return  # lightened already
     for axis in (ax.xaxis, ax.yaxis):
         axis.get_view_interval()  # settle the autoscaled limits before the locators change
         _only_drawn_majors(axis)
@@ -46,6 +48,7 @@ def lighten(ax) -> None:
         for drawer in drawers[axis]:
             z = np.nextafter(z, np.inf)
             drawer.set_zorder(z)
+            drawer.set_in_layout(False)  # ticks never counted in a layout's extent
             ax.add_artist(drawer)
         z = np.nextafter(z, np.inf) if drawers[axis] else z
 
@@ -148,7 +151,10 @@ class MinorTickMarks(Artist):
         side = "bottom" if axis.axis_name == "x" else "left"
         axis.set_tick_params(which="minor", **{side: False, f"label{side}": False})  # no Tick built
 
+    @allow_rasterization
     def draw(self, renderer):
+        if not self.get_visible():
+            return
         locs = self.axis.get_minorticklocs()
         locs = locs[drawn(self.axis, locs)]
         level = np.zeros_like(locs)  # on the axis' spine
@@ -173,7 +179,10 @@ class UnlabelledTicks(Artist):
         for artist, visible in shown:  # the drawn Tick keeps its looks
             artist.set_visible(visible)
 
+    @allow_rasterization
     def draw(self, renderer):
+        if not self.get_visible():
+            return
         locs = np.asarray(self.axis.get_majorticklocs())
         for loc in locs[drawn(self.axis, locs)]:
             self.tick.update_position(loc)
