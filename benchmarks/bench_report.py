@@ -26,6 +26,7 @@ from harness import interleaved, machine_line, ratio_line  # noqa: E402
 
 def report_in_child(project: Path, session: str, out: Path, plain_ticks: bool) -> float:
     """Run the report of ``session`` in a forked child; its CPU seconds (user + system)."""
+    stage = settings(project, session)  # the job's command line, made before the job
     pid = os.fork()
     if pid == 0:
         code = 1
@@ -36,7 +37,7 @@ def report_in_child(project: Path, session: str, out: Path, plain_ticks: bool) -
                 ticks.lighten = lambda ax: None
             r = project / "results" / session
             code = cli.main(
-                ["report", f"--settings={settings(project, session)}", f"--samples={r}/samples.parquet",
+                ["report", f"--settings={stage}", f"--samples={r}/samples.parquet",
                  f"--rejects={r}/rejects.csv", f"--qc={r}/qc.json", f"--allan={r}/allan.parquet",
                  f"--noise={r}/noise.json", f"--out={out}"],
                 forward=False,
