@@ -215,6 +215,24 @@ def warm_up() -> None:
     # walk them, and so never write to (and copy) the pages the children share with this process
     gc.collect()
     gc.freeze()
+    keep_freed_memory()
+
+
+def keep_freed_memory() -> None:
+    """Let glibc's malloc keep the memory a child frees for its next allocations (up to arrays of 32 MB)
+    instead of handing it back to the kernel: a stage's numpy temporaries, each a few MB, then reuse
+    pages already mapped rather than fault in fresh zeroed ones (six in seven of the checks' page faults,
+    an eighth of its CPU). A child's memory goes back whole when it exits. Set here, before the forks,
+    so every child inherits it; without glibc (musl, macOS) nothing changes."""
+    import ctypes
+
+    m_trim_threshold, m_mmap_threshold = -1, -3  # mallopt(3)
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return
+    libc.mallopt(m_mmap_threshold, 32 << 20)
+    libc.mallopt(m_trim_threshold, 1 << 30)
 
 
 def _accept(listener: socket.socket, running: dict, run_command) -> None:
