@@ -208,8 +208,8 @@ def test_schema_is_checked_batch_by_batch_and_across_batch_borders(tmp_path, mon
     ),  # fmt: skip
 )
 def test_block_medians_by_one_partition_equal_numpys_median(rows, half, values):
-    """The block medians of the spike check (one partition per row) are np.median's, bit for bit, ties
-    and NaNs (a NaN makes the row's median NaN) included."""
-    width = 2 * half + 1
-    grid = np.resize(np.array(values), rows * width).reshape(rows, width)
-    assert np.array_equal(checks._row_medians(grid), np.median(grid, axis=1), equal_nan=True)
+    """The block medians of the spike check (one partition per row of odd length) are np.median's, bit
+    for bit, ties and NaNs (a NaN makes the row's median NaN) included; even rows too."""
+    for width in (2 * half + 1, 2 * half + 2):
+        grid = np.resize(np.array(values), rows * width).reshape(rows, width)
+        assert np.array_equal(checks._row_medians(grid), np.median(grid, axis=1), equal_nan=True)

@@ -125,3 +125,18 @@ def test_an_inner_panel_of_a_shared_axis_builds_one_tick_for_its_axis():
     plots.png(fig)
     assert len(axs[0, 0].xaxis.majorTicks) == 1  # drawn at each location in turn
     assert len(axs[-1, 0].xaxis.majorTicks) > 3  # labelled: matplotlib's own ticks
+
+
+def test_a_panel_whose_axes_differ_in_zorder_keeps_its_drawing_order(plain):
+    # a line drawn between the x axis (zorder 3) and the y axis (2.5, the default) must stay above the y
+    # axis' ticks, as matplotlib draws it
+    def figure():
+        fig, axs = plots.panels(1, 1, 4, 3)
+        ax = axs[0, 0]
+        ax.loglog(np.geomspace(1e-2, 1e3, 30), np.geomspace(1e-4, 1e-1, 30))
+        ax.plot([1e-2, 1e-2], [1e-4, 1e-1], lw=4, color="red", zorder=2.7, clip_on=False)
+        ax.xaxis.set_zorder(3)
+        return plots.png(fig)
+
+    lighter, reference = plain(figure)
+    assert lighter == reference

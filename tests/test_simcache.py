@@ -130,6 +130,22 @@ def test_least_recently_used_entries_go_past_the_size_limit(tmp_path, monkeypatc
     assert set(entries(tmp_path)) == names
 
 
+def test_a_killed_writers_temporary_file_is_removed_once_stale_and_counted_until_then(tmp_path, monkeypatch):
+    # a writer killed before its ``finally`` (SIGKILL, an OOM kill) leaves its .tmp file behind
+    item = simcache._item_bytes(SHAPES) * N_ITEMS
+    monkeypatch.setattr(simcache, "MAX_BYTES", 2 * item + 300)  # two entries with their headers
+    stale, fresh = tmp_path / "dead.draws.a.tmp", tmp_path / "busy.draws.b.tmp"
+    for path in (stale, fresh):
+        path.write_bytes(b"\0" * item)
+    old = simcache.time.time() - 2 * simcache.STALE_TMP_S
+    os.utime(stale, (old, old))
+    for seed in (1, 1, 2, 2):
+        take(tmp_path, seed=seed)
+    assert not stale.exists() and fresh.exists()  # a young one may belong to a writer at work
+    # the young one counts towards the limit: with it, only the newer entry fits
+    assert entries(tmp_path) == [simcache._name({"seed": 2}) + simcache.SUFFIX]
+
+
 def small_fit():
     rate = 20.0  # 72 000 samples: simulated at a third of the rate, the shortest taus from a full-rate piece
     y = noise_series(int(3600 * rate), rate, NoiseTerms(N=2e-3, B=3e-4, K=1e-5), np.random.default_rng(3))

@@ -347,8 +347,10 @@ def local_median(y: np.ndarray, block: int = SPIKE_BLOCK) -> np.ndarray:
 
 
 def _row_medians(rows: np.ndarray) -> np.ndarray:
-    """np.median(rows, axis=1) for an odd row length, by one partition (a third of np.median's time):
+    """np.median(rows, axis=1); for an odd row length by one partition (a third of np.median's time):
     the middle order statistic, NaN where a row holds a NaN (as np.median)."""
+    if rows.shape[1] % 2 == 0:
+        return np.median(rows, axis=1)  # the mean of two order statistics
     middle = rows.shape[1] // 2
     medians = np.partition(rows, middle, axis=1)[:, middle].astype(np.float64)
     medians[np.isnan(rows).any(axis=1)] = np.nan

@@ -279,6 +279,8 @@ def _draw_code_version() -> dict:
             source.update(fh.read())
     return {"source": source.hexdigest(), "python": sys.version, "numpy": np.__version__, "scipy": scipy.__version__,
             "numba": numba.__version__, "machine": platform.machine(), "cpu": llvmlite.binding.get_host_cpu_name(),
+            # the vector instructions numba compiles the kernels for (a VM may hide some of a CPU's)
+            "cpu_features": llvmlite.binding.get_host_cpu_features().flatten(),
             "byteorder": sys.byteorder}  # fmt: skip
 
 

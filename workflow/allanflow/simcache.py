@@ -30,6 +30,7 @@ import logging
 import os
 import struct
 import tempfile
+import time
 import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -43,6 +44,7 @@ MAGIC = b"ALLANFLOW-SIMCACHE\n"
 SUFFIX = ".draws"
 MARKER_SUFFIX = ".wanted"
 MAX_BYTES = 2 << 30  # entries beyond this total are removed, least recently used first
+STALE_TMP_S = 3600.0  # a temporary file this old belongs to a writer that was killed
 MAX_MARKERS = 256
 _TRAILER = struct.Struct("<Q")  # the header's length, after it at the end of the file
 
@@ -265,9 +267,15 @@ def _by_age(folder: Path, suffix: str) -> list[tuple[float, int, Path]]:
 
 
 def _evict(folder: Path, keep: Path) -> None:
-    """Remove the least recently used entries while they hold more than MAX_BYTES (never ``keep``)."""
+    """Remove the temporary files of writers that died (killed before their ``finally`` ran) once they are
+    STALE_TMP_S old, then the least recently used entries while they hold more than MAX_BYTES (never
+    ``keep``)."""
+    for mtime, _, p in _by_age(folder, ".tmp"):
+        if mtime < time.time() - STALE_TMP_S:
+            _remove(p)
     entries = _by_age(folder, SUFFIX)
-    total = sum(size for _, size, _ in entries)
+    writing = sum(size for _, size, _ in _by_age(folder, ".tmp"))  # counted, not removed: being written
+    total = writing + sum(size for _, size, _ in entries)
     for _, size, p in entries:
         if total <= MAX_BYTES:
             break

@@ -36,15 +36,15 @@ def lighten(ax) -> None:
     """Build only the ticks the panel ``ax`` draws; call once, after the panel is complete."""
     if any(isinstance(artist, (MinorTickMarks, UnlabelledTicks)) for artist in ax.get_children()):
         return  # lightened already
+    if ax.xaxis.get_zorder() != ax.yaxis.get_zorder():
+        return  # the drawers' place in the drawing order would move an artist drawn between the two axes
     for axis in (ax.xaxis, ax.yaxis):
         axis.get_view_interval()  # settle the autoscaled limits before the locators change
         _only_drawn_majors(axis)
     drawers = {axis: _drawers(axis) for axis in (ax.xaxis, ax.yaxis)}
     z = ax.xaxis.get_zorder()
     for axis in (ax.xaxis, ax.yaxis):  # matplotlib draws the x axis, then the y axis: each one's
-        if axis.get_zorder() < z:  # drawers go right after it, before the next axis
-            axis.set_zorder(z)
-        z = axis.get_zorder()
+        axis.set_zorder(z)  # drawers go right after it, before the next axis
         for drawer in drawers[axis]:
             z = np.nextafter(z, np.inf)
             drawer.set_zorder(z)
