@@ -9,7 +9,7 @@ load slows every figure). A job served by the run's worker (allanflow.worker) is
 worker's line for it in results/logs/worker.log (its benchmark file sees only the job's waiting process).
 
     python benchmarks/bench_scale.py large [--hours 24] [--rate-hz 1000]   # one 24 h x 1 kHz session
-    python benchmarks/bench_scale.py many [--sessions 100] [--hours 2] [--rate-hz 100]
+    python benchmarks/bench_scale.py many [--sessions 100] [--hours 2] [--rate-hz 100] [--mixed]
     python benchmarks/bench_scale.py dag [--sessions 1000]                 # time of `snakemake -n`
 
 Every output file's SHA-256 (results/, the logs and benchmark files aside) is written to
@@ -81,7 +81,9 @@ def write_log(path: Path, hours: float, rate_hz: float, seed: int) -> int:
     return path.stat().st_size
 
 
-def make_project(folder: Path, sessions: dict[str, Path]) -> Path:
+def make_project(folder: Path, sessions: dict[str, Path], warmup_step_s: int = 0) -> Path:
+    """A project of the ``sessions`` (name -> log); session k's warm-up cut is k * ``warmup_step_s``
+    seconds (0: none), so a step gives every session a record length of its own."""
     if folder.exists():
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
@@ -94,7 +96,8 @@ def make_project(folder: Path, sessions: dict[str, Path]) -> Path:
     config = {
         "sensors": {"mpu": {"model": "MPU6050 (bench)", "format": "mpu6050-serial", "accel_range_g": 2,
                             "gyro_range_dps": 250}},
-        "sessions": {name: {"sensor": "mpu", "raw": f"raw/{name}.log", "warmup": 0} for name in sessions},
+        "sessions": {name: {"sensor": "mpu", "raw": f"raw/{name}.log", "warmup": k * warmup_step_s}
+                     for k, name in enumerate(sessions)},
         "allan": {"taus": 10},
     }  # fmt: skip
     (folder / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
@@ -196,6 +199,9 @@ def main() -> None:
     parser.add_argument("--rate-hz", type=float)
     parser.add_argument("--sessions", type=int)
     parser.add_argument("--dir", type=Path, default=Path("/tmp/allanflow-scale"))
+    parser.add_argument(
+        "--mixed", action="store_true", help="many: cut session k's first 6k seconds, so no two records share a length"
+    )
     parser.add_argument("--baseline", type=Path, help="an outputs.sha256 of another run to compare with")
     args = parser.parse_args()
     data = args.dir / "data"
@@ -220,10 +226,11 @@ def main() -> None:
             logs[f"s{i:03d}"] = data / f"many_{hours:g}h_{rate:g}hz_{i:03d}.log"
             if not logs[f"s{i:03d}"].exists():
                 write_log(logs[f"s{i:03d}"], hours, rate, seed=100 + i)
-        project = make_project(args.dir / "many", logs)
+        project = make_project(args.dir / "many", logs, warmup_step_s=6 if args.mixed else 0)
         machine = machine_line()
         total = run_snakemake(project, "--cores", "2")
-        report(f"{count} sessions of {hours:g} h at {rate:g} Hz", project, total, machine)
+        mix = ", each cut to a length of its own" if args.mixed else ""
+        report(f"{count} sessions of {hours:g} h at {rate:g} Hz{mix}", project, total, machine)
         compare_outputs(project, args.baseline)
     else:
         count = args.sessions or 1000
