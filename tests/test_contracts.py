@@ -175,3 +175,27 @@ def test_no_stage_imports_the_simulator_for_the_vocabulary():
     for path in sorted(PACKAGE.glob("*.py")):
         if path.name not in ("simulate.py", "cli.py"):
             assert "from allanflow.simulate import TERMS" not in path.read_text(), path.name
+
+
+def test_a_fit_the_model_cannot_describe_is_written_through_its_contract():
+    """A curve no five-term model follows (every other point 1.6x up): the fit says where and why, every
+    term is a bound, and that noise.json validates, round-trips and matches the published schema."""
+    import numpy as np
+    import polars as pl
+    from allanflow.allan import allan_deviation
+    from allanflow.fit import fit_session
+    from allanflow.simulate import NoiseTerms, noise_series
+
+    rate = 20.0
+    y = noise_series(int(3600 * rate), rate, NoiseTerms(N=2e-3, B=3e-4, K=1e-5), np.random.default_rng(3))
+    table = allan_deviation(y, rate, taus=10).rename({"dev": "adev", "dev_lo": "adev_lo", "dev_hi": "adev_hi"})
+    zigzag = np.where(np.arange(table.height) % 2 == 0, 1.6, 1.0)
+    table = table.with_columns(pl.col("adev") * pl.Series(zigzag), pl.lit("ax").alias("axis"))
+    fitted = fit_session(table, seed=0)
+    quality = fitted["fit_quality"]["ax"]
+    assert not quality["consistent"] and "upper bound" in quality["warning"] and len(quality["misfit_tau_s"]) == 2
+    noise = Noise.from_json({"session": "s", "sensor": "mpu", "confidence": 0.95, "method": "ieee",
+                             "status": "warn", **fitted})  # fmt: skip
+    data = noise.validated_json()
+    assert Noise.from_json(json.loads(json.dumps(data))) == noise
+    published(Noise).validate(data)

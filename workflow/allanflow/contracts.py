@@ -576,6 +576,9 @@ class FitQuality(Contract):
     tau_min_s: float
     tau_max_s: float
     consistent: bool
+    misfit_tau_s: tuple[float, ...] | None = optional()  # not consistent: the tau range (s) worst described
+    warning: str | None = optional()  # not consistent: why every term of the axis is a bound
+    notes: tuple[str, ...] | None = optional()  # e.g. N read off a τ^-1/2 region, as a bound
 
 
 @contract
