@@ -221,7 +221,7 @@ def warm_up() -> None:
 def keep_freed_memory() -> None:
     """Let glibc's malloc keep the memory a child frees for its next allocations (up to arrays of 32 MB)
     instead of handing it back to the kernel: a stage's numpy temporaries, each a few MB, then reuse
-    pages already mapped rather than fault in fresh zeroed ones (six in seven of the checks' page faults,
+    pages already mapped rather than fault in fresh zeroed ones (five in six of the checks' page faults,
     an eighth of its CPU). A child's memory goes back whole when it exits. Set here, before the forks,
     so every child inherits it; without glibc (musl, macOS) nothing changes."""
     import ctypes

@@ -4,7 +4,10 @@
 # more wake-up per second for the rest of the run. Each pass re-evaluates the params and stats the
 # inputs of every ready job: a run of 100 sessions (700 jobs) spent more CPU in that loop than in two of
 # its stages. A local run submits nothing to a queue, so at the default limit the timers are dropped and
-# the loop wakes only when a job ends. A limit the user sets is kept.
+# the loop wakes only when a job ends. Any other limit is kept (a limit set to the default itself cannot be
+# told from the default). workflow/rules/worker.smk's onstart calls this, after the scheduler exists and
+# before it runs; tests/test_workflow.py counts the loop's passes.
+
 # jobs, seconds: Snakemake's default --max-jobs-per-timespan
 DEFAULT_RATE_LIMIT = (100, 1)
 
