@@ -1,8 +1,9 @@
 # The workflow profile of a local run, found by Snakemake 9 beside the Snakefile (profiles/default), so
 # the documented `snakemake --cores 2` uses it without flags: one failing job does not stop the other
 # sessions (keep-going), and a rerun after a kill or a power cut recomputes the half-written outputs
-# (rerun-incomplete). Memory per stage is the measured peak on a 24 h x 1 kHz session (ingest 0.9,
-# checks 2.7, trim 2.4, allan 1.8, report 2.3 GB; benchmarks/bench_scale.py large) plus a margin; the
+# (rerun-incomplete). Memory per stage is the measured peak on a 24 h x 1 kHz session (ingest 0.5,
+# checks 3.4, trim 3.0, allan 1.8, report 2.5 GB, counting the pages a job shares with the worker;
+# benchmarks/bench_scale.py large) plus a margin; the
 # limits.max_samples default keeps every record within it. They bound what runs side by side when
 # `--resources mem_mb=...` caps the machine's memory.
 cores: 2
@@ -19,9 +20,9 @@ set-resources:
   ingest:
     mem_mb: 1500
   checks:
-    mem_mb: 3000
+    mem_mb: 4000
   trim:
-    mem_mb: 3000
+    mem_mb: 3500
   allan:
     mem_mb: 2500
   report:

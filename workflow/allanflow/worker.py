@@ -232,7 +232,7 @@ def keep_freed_memory() -> None:
     except OSError:
         return
     libc.mallopt(m_mmap_threshold, 32 << 20)
-    libc.mallopt(m_trim_threshold, 256 << 20)  # what a child may keep beyond its live memory
+    libc.mallopt(m_trim_threshold, 64 << 20)  # what a child may keep beyond its live memory
 
 
 def _accept(listener: socket.socket, running: dict, run_command) -> None:
