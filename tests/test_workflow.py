@@ -57,13 +57,19 @@ def test_label_is_escaped_in_reports(built):
         assert "http://" not in html.replace("http://www.w3.org", "") and "https://" not in html
 
 
-def test_new_session_schedules_only_its_jobs_and_the_comparison(built, tmp_path):
+def with_a_new_session(built, tmp_path):
+    """A copy of the built project with one more session, m3 (a copy of m2's log), not yet run."""
     root = tmp_path / "copy"
     shutil.copytree(built, root, symlinks=True)
     config = yaml.safe_load((root / "config.yaml").read_text())
     shutil.copy(root / "raw" / "m2.log", root / "raw" / "m3.log")
     config["sessions"]["m3"] = {"sensor": "mpu", "raw": "raw/m3.log"}
     (root / "config.yaml").write_text(yaml.safe_dump(config, allow_unicode=True))
+    return root
+
+
+def test_new_session_schedules_only_its_jobs_and_the_comparison(built, tmp_path):
+    root = with_a_new_session(built, tmp_path)
     counts = scheduled(snakemake(root, "-n"))
     expected = {"ingest": 1, "checks": 1, "trim": 1, "allan": 1, "fit": 1, "export": 1, "report": 1,
                 "compare_inputs": 1, "compare": 1}  # fmt: skip
@@ -194,12 +200,7 @@ def test_a_local_run_wakes_its_scheduler_only_when_a_job_ends(built, tmp_path):
     # Snakemake's default job rate limiter would add a wake-up per second for every finished job (see
     # workflow/rules/scheduler.smk); with one core, jobs are always waiting, so each wake-up is a pass
     # that logs its ready jobs
-    root = tmp_path / "copy"
-    shutil.copytree(built, root, symlinks=True)
-    config = yaml.safe_load((root / "config.yaml").read_text())
-    shutil.copy(root / "raw" / "m2.log", root / "raw" / "m3.log")
-    config["sessions"]["m3"] = {"sensor": "mpu", "raw": "raw/m3.log"}
-    (root / "config.yaml").write_text(yaml.safe_dump(config, allow_unicode=True))
+    root = with_a_new_session(built, tmp_path)
     result = subprocess.run(["snakemake", "--cores", "1", "--verbose"], cwd=root, capture_output=True, text=True,
                             timeout=900)  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]

@@ -312,17 +312,13 @@ class _AvarOverModel:
 
 
 def _wrss(basis: np.ndarray, avar: np.ndarray, sigma: np.ndarray, theta: np.ndarray) -> float:
-    return float(np.sum(((basis @ theta - avar) / sigma) ** 2))
+    # np.sum's own reduction without its wrapper: a bisection calls this sixty times a bound
+    return float(np.add.reduce(((basis @ theta - avar) / sigma) ** 2))
 
 
 def _profile_theta(w: Weighted, avar, j: int, value: float) -> np.ndarray:
     """Best non-negative fit with term j held at ``value`` (the other terms refitted)."""
-    others, rest_problem = w.holding(j)
-    rest = rest_problem.solve(avar - w.basis[:, j] * value)
-    theta = np.empty(w.basis.shape[1])
-    theta[others] = rest
-    theta[j] = value
-    return theta
+    return _Profile(w, avar, j).theta_at(value).copy()
 
 
 def _profile_thetas(w: Weighted, rows: np.ndarray, j: int, value: float) -> np.ndarray:
@@ -353,19 +349,23 @@ class _Profile:
     """``profile_excess(w, avar, j, value, best)`` as a function of ``value``, with what does not depend
     on the value looked up once (a bisection asks for sixty values)."""
 
-    def __init__(self, w: Weighted, avar: np.ndarray, j: int, best: float) -> None:
+    def __init__(self, w: Weighted, avar: np.ndarray, j: int, best: float = 0.0) -> None:
         others, self.rest = w.holding(j)
         self.others, self.j, self.column, self.avar, self.best = np.array(others), j, w.basis[:, j], avar, best
         self.basis, self.sigma, self.maxiter = w.basis, w.sigma, 50 * self.rest.scaled.shape[1]
         self.theta = np.empty(w.basis.shape[1])
 
-    def __call__(self, value: float) -> float:
+    def theta_at(self, value: float) -> np.ndarray:
+        """The best fit with term j held at ``value`` (the other terms refitted: ``rest.solve``'s steps);
+        the array is reused by the next call."""
         rest = self.rest
         held = (self.avar - self.column * value) / rest.sigma
         self.theta[self.others] = nnls_solution(rest.scaled, held, self.maxiter, rest.finite) / rest.scale
         self.theta[self.j] = value
-        residuals = ((self.basis @ self.theta - self.avar) / self.sigma) ** 2
-        return float(np.add.reduce(residuals)) - self.best  # np.sum's own reduction, without its wrapper
+        return self.theta
+
+    def __call__(self, value: float) -> float:
+        return _wrss(self.basis, self.avar, self.sigma, self.theta_at(value)) - self.best
 
 
 def _profile_bound(w: Weighted, avar, j, theta_hat, best, threshold, upward: bool) -> float:
@@ -414,7 +414,7 @@ def profile_intervals(fit: PointFit, ratios: np.ndarray) -> dict[str, dict]:
     """
     basis, theta, sigma, model, w = fit.basis, fit.theta, fit.sigma, fit.model, fit.weighted
     draws = model * ratios
-    best = _rows_wrss(basis, draws, sigma, np.array([w.solve(draw) for draw in draws]))
+    best = refit_wrss(fit, ratios)
     excess = np.column_stack([_rows_wrss(basis, draws, sigma, _profile_thetas(w, draws, j, theta[j])) - best
                               for j in range(len(TERMS))])  # fmt: skip
     thresholds = np.percentile(excess, 100 * CONFIDENCE, axis=0)
