@@ -9,6 +9,7 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 
 import pytest
@@ -22,7 +23,7 @@ SETTINGS = {"session": "s1", "sensor_id": "mpu", "export": {}, "rostopic": "/imu
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
-    """A running worker: (its socket, its log, its process id)."""
+    """A running worker: (its socket, its log, its process id, its client)."""
     folder = tmp_path_factory.mktemp("worker")
     saved = os.environ.get(worker.ENV)
     started = worker.start(str(folder / "worker.log"))
@@ -31,18 +32,18 @@ def served(tmp_path_factory):
     while not os.path.exists(path) and time.monotonic() < deadline and started.process.poll() is None:
         time.sleep(0.2)
     assert os.path.exists(path), "the worker did not come up"
-    yield path, folder / "worker.log", started.process.pid
+    yield path, folder / "worker.log", started.process.pid, os.path.join(started.folder, "bin", "allanflow")
     worker.stop(started)
     if saved is not None:
         os.environ[worker.ENV] = saved
     assert not os.path.exists(path)
 
 
-def allanflow(args: list[str], cwd, socket_path: str | None, **kwargs) -> subprocess.Popen:
+def allanflow(args: list[str], cwd, socket_path: str | None, executable="allanflow", **kwargs) -> subprocess.Popen:
     env = {k: v for k, v in os.environ.items() if k != worker.ENV}
     if socket_path:
         env[worker.ENV] = socket_path
-    return subprocess.Popen(["allanflow", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
+    return subprocess.Popen([executable, *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kwargs)  # fmt: skip
 
 
@@ -64,7 +65,7 @@ def wait_for_line(log, count: int) -> list[str]:
 
 
 def test_a_served_command_writes_what_its_own_process_writes(served, tmp_path):
-    path, log, _ = served
+    path, log, _, _ = served
     results = {}
     for name, socket_path in (("alone", None), ("served", path)):
         folder = tmp_path / name
@@ -81,8 +82,48 @@ def test_a_served_command_writes_what_its_own_process_writes(served, tmp_path):
     assert results["served"][1].startswith("INFO allanflow: export:")
 
 
+def test_the_client_is_served_as_the_console_script_is(served, tmp_path):
+    path, log, _, client = served
+    outputs = {}
+    for name, executable in (("console script", "allanflow"), ("client", client)):
+        folder = tmp_path / name
+        folder.mkdir()
+        before = len(log_lines(log))
+        job = allanflow(export_args(folder), folder, path, executable)
+        _, err = job.communicate(timeout=120)
+        assert job.returncode == 0, err
+        assert len(wait_for_line(log, before + 1)) == before + 1
+        outputs[name] = {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+    assert outputs["client"] == outputs["console script"]
+
+
+def test_the_client_imports_the_standard_library_and_the_worker_only(served):
+    *_, client = served
+    with open(client) as fh:
+        interpreter, flags = fh.readline()[2:].split()
+        code = fh.read().replace("from allanflow.worker import client_main\nsys.exit(client_main(sys.argv[1:]))",
+                                 "import allanflow.worker\nprint(' '.join(sys.modules))")  # fmt: skip
+    assert flags == "-IS" and "import allanflow.worker" in code
+    loaded = subprocess.run([interpreter, flags, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    foreign = {m for m in loaded if m.split(".")[0] not in sys.stdlib_module_names} - {"__main__"}
+    assert foreign == {"allanflow", "allanflow.worker"}
+
+
+@pytest.mark.parametrize("args", [["export"], ["--version"]])
+def test_where_no_worker_serves_the_client_runs_the_console_script(served, tmp_path, args):
+    *_, client = served
+    args = export_args(tmp_path) if args == ["export"] else args
+    job = allanflow(args, tmp_path, str(tmp_path / "no-such-socket"), client)
+    out, err = job.communicate(timeout=120)
+    assert job.returncode == 0, err
+    if args[0] == "export":
+        assert (tmp_path / "kalibr_imu.yaml").is_file()
+    else:
+        assert out.startswith("allanflow ")
+
+
 def test_a_bug_in_a_served_job_fails_it_with_its_traceback(served, tmp_path):
-    path, log, _ = served
+    path, log, _, _ = served
     before = len(log_lines(log))
     args = [*export_args(tmp_path)[:1], "--noise=missing.json", *export_args(tmp_path)[2:]]
     job = allanflow(args, tmp_path, path)
@@ -100,7 +141,7 @@ def test_without_a_worker_the_command_runs_in_its_own_process(tmp_path):
 
 
 def test_a_worker_of_another_package_refuses_the_job(served):
-    path, _, _ = served
+    path, _, _, _ = served
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
         sock.connect(path)
         request = {"argv": ["export"], "cwd": "/", "env": {}, "identity": "another package"}
@@ -110,7 +151,7 @@ def test_a_worker_of_another_package_refuses_the_job(served):
 
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
 def test_a_job_stopped_from_outside_stops_its_child(served, tmp_path, how):
-    path, log, pid = served
+    path, log, pid, _ = served
     fifo = tmp_path / "inputs.json"
     os.mkfifo(fifo)  # the comparison blocks opening it: a job that runs until it is stopped
     before = len(log_lines(log))

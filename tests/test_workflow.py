@@ -189,11 +189,17 @@ def test_every_check_a_session_reports_can_be_overridden_by_policy(built):
     )
 
 
-def test_a_local_run_serves_its_later_jobs_from_the_worker(built):
-    # the jobs that start while the worker imports run in their own processes; the comparison comes last
+def test_a_local_run_serves_every_stage_job_from_the_worker(built):
+    # the jobs that start while the worker imports wait for it; the comparison comes last
+    from allanflow.worker import COMMANDS
+
     lines = (built / "results" / "logs" / "worker.log").read_text().splitlines()
     assert lines and all("\texit 0\t" in line for line in lines)
-    assert any(line.startswith("compare\tcomparison\t") for line in lines)
+    served = sorted(tuple(line.split("\t")[:2]) for line in lines)
+    benchmarks = built / "results" / "benchmarks"
+    jobs = sorted((stage, tsv.stem) for stage in COMMANDS for tsv in (benchmarks / stage).glob("*.tsv"))
+    assert served == [job for job in jobs if job != ("compare", "inputs")]  # inputs: a rule's own Python
+    assert lines[-1].startswith("compare\tcomparison\t")
 
 
 def test_a_local_run_wakes_its_scheduler_only_when_a_job_ends(built, tmp_path):

@@ -6,4 +6,12 @@ sessions. Inside the package everything is SI: m/s^2, rad/s, s, degC.
 
 __version__ = "0.1.0"
 
-from allanflow.domain import ACCEL_AXES, AXES, GYRO_AXES  # noqa: F401 - as the ingest modules import them
+
+def __getattr__(name: str):
+    # the axis names, from the vocabulary module when first asked for: importing the package itself
+    # loads nothing (the run's job client, allanflow.worker, starts in a hundredth of a second)
+    if name in ("ACCEL_AXES", "AXES", "GYRO_AXES"):
+        from allanflow import domain
+
+        return getattr(domain, name)
+    raise AttributeError(f"module 'allanflow' has no attribute {name!r}")

@@ -296,7 +296,7 @@ def axis_table(trimmed, rate_hz: float, taus: TauSpec, kind: str = "overlapping"
 
     ``trimmed``: a DataFrame or an :class:`allanflow.io.ColumnTable` (read axis by axis).
     """
-    from allanflow import AXES
+    from allanflow.domain import AXES
 
     frames = []
     for axis in [a for a in AXES if a in trimmed.columns]:

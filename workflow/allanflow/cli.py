@@ -89,7 +89,7 @@ def cmd_compare(a) -> None:
 def cmd_worker(a) -> None:
     from allanflow import worker
 
-    worker.serve(a.socket, functools.partial(main, forward=False), a.log)
+    worker.serve(a.socket, functools.partial(main, forward=False), a.log, a.client)
 
 
 def cmd_simulate(a) -> None:
@@ -284,6 +284,7 @@ def parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_worker)
     s.add_argument("--socket", required=True, help="the Unix socket to listen on")
     s.add_argument("--log", help="a file for one line per job served")
+    s.add_argument("--client", help="where to write the jobs' allanflow client (see allanflow.worker)")
     s = sub.add_parser("simulate", help="seeded static recordings with given noise terms (or the demo raw/ files)")
     s.set_defaults(func=cmd_simulate)
     s.add_argument("--demo", metavar="DIR", help="write the demo recordings (the study's experiment) into DIR")

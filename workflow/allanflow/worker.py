@@ -16,6 +16,13 @@ SIGTERM on Ctrl-C); a child whose job process has gone (killed with SIGKILL) ter
 no worker answers, or one that runs other code, the command runs in its own process as always: the
 worker only ever saves time.
 
+That waiting process is itself a start-up per job, about a tenth of a second of CPU through a console
+script (the interpreter's site packages and .pth files, a version manager's shim, the CLI's imports). So
+the worker writes a client of its own into its folder, which the run puts first on the jobs' PATH: an
+``allanflow`` that runs the worker's interpreter without site (``-IS``) and imports this module only,
+about a hundredth of a second. The socket listens before the worker's imports: a job that starts
+meanwhile waits for them rather than importing everything itself.
+
 Not used on a cluster (each job runs on its own node) or with ``--use-conda`` (the jobs' environment
 is not the worker's): see ``workflow/rules/worker.smk``.
 """
@@ -69,10 +76,11 @@ PRELOAD = (
 # Snakemake (the rule's threads, 1 for every stage that uses BLAS)
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "GOTO_NUM_THREADS",
                 "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")  # fmt: skip
-POLL_S = 0.5
+POLL_S = 0.5  # how often the worker looks whether the run that started it is still alive
 STOP_WAIT_S = 10.0
+START_WAIT_S = 30.0  # for the worker's socket to listen: an interpreter's start and the CLI's imports
 REPLY_WAIT_S = 60.0  # for the child's pid: a child that starts later finds the job gone and ends
-REQUEST_WAIT_S = 10.0  # for a connected job's request: the worker serves one at a time  # how often the worker looks whether the run that started it is still alive
+REQUEST_WAIT_S = 10.0  # for a connected job's request: the worker serves one at a time
 
 
 def identity() -> str:
@@ -106,6 +114,22 @@ def forward(argv: list[str]) -> int | None:
         return None
     sock.settimeout(None)  # the job takes as long as it takes
     return _wait_for_child(sock, reply["pid"])
+
+
+def client_main(argv: list[str]) -> int:
+    """The worker's client (see :func:`write_client`): the command's exit status from the worker, or, where
+    none serves it, the command run by the ``allanflow`` this client stands in front of on the PATH."""
+    code = forward(argv)
+    if code is not None:
+        return code
+    here = os.path.dirname(os.path.abspath(sys.argv[0]))
+    path = os.environ.get("PATH", "").split(os.pathsep)
+    os.environ["PATH"] = os.pathsep.join(entry for entry in path if os.path.abspath(entry or ".") != here)
+    try:
+        os.execvp("allanflow", ["allanflow", *argv])
+    except OSError as err:
+        print(f"allanflow: no allanflow on the PATH behind the run's worker client ({err})", file=sys.stderr)
+        return 1
 
 
 def _wait_for_child(sock: socket.socket, pid: int) -> int:
@@ -160,19 +184,23 @@ def _read_exactly(sock: socket.socket, n: int) -> bytes | None:
 # --- the worker's side -----------------------------------------------------------------------------
 
 
-def serve(path: str, run_command, log_path: str | None = None) -> None:
-    """Import every stage, then fork a child per job connecting to the socket at ``path``, until the
-    process that started the worker ends (or SIGTERM). The child runs ``run_command(argv)`` (the CLI's
-    own entry point, handed in so that this module needs no import of the CLI) and exits with its
-    status. One line per job goes to ``log_path``: the command, its exit status, CPU seconds and peak
-    RSS of its child."""
+def serve(path: str, run_command, log_path: str | None = None, client: str | None = None) -> None:
+    """Listen on the socket at ``path``, write the jobs' client to ``client`` (see :func:`write_client`),
+    import every stage, then fork a child per job connecting to the socket, until the process that
+    started the worker ends (or SIGTERM); the jobs that connect during the imports wait in the socket's
+    queue. The child runs ``run_command(argv)`` (the CLI's own entry point, handed in so that this module
+    needs no import of the CLI) and exits with its status. One line per job goes to ``log_path``: the
+    command, its exit status, CPU seconds and peak RSS of its child."""
     for name in BLAS_THREADS:
         os.environ.setdefault(name, "1")
-    warm_up()
     parent = os.getppid()
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    listener.bind(path)
+    listener.bind(f"{path}.partial")
     listener.listen(64)
+    if client:
+        write_client(client)
+    os.replace(f"{path}.partial", path)  # the socket is there once it listens and the client is written
+    warm_up()
     log = open(log_path, "a", buffering=1) if log_path else None
     running: dict[int, tuple[list[str], float]] = {}
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
@@ -190,6 +218,30 @@ def serve(path: str, run_command, log_path: str | None = None) -> None:
         while running and time.monotonic() < deadline:
             _reap(running, log)
             time.sleep(0.05)
+
+
+def write_client(path: str) -> None:
+    """Write the jobs' ``allanflow`` client to ``path``: this interpreter without site (``-IS``: no .pth
+    files, no user site, no PYTHON* variables) running :func:`client_main` from this package, whose
+    folder it puts on sys.path itself. Nothing is written where a shebang cannot name the interpreter
+    (a path with blanks, or one longer than the 127 bytes an older kernel reads): the jobs then run the
+    console script as before."""
+    import allanflow
+
+    shebang = f"#!{sys.executable} -IS"
+    if not sys.executable or any(c.isspace() for c in sys.executable) or len(shebang) > 127:
+        return
+    root = os.path.dirname(os.path.dirname(os.path.abspath(allanflow.__file__)))
+    text = (f"{shebang}\n"
+            "# The stage commands of one local run, served by its worker (allanflow.worker), which wrote\n"
+            "# this file and removes it when the run ends.\n"
+            f"import sys\nsys.path.insert(0, {root!r})\n"
+            "from allanflow.worker import client_main\nsys.exit(client_main(sys.argv[1:]))\n")  # fmt: skip
+    partial = f"{path}.partial"
+    with open(partial, "w") as fh:
+        fh.write(text)
+    os.chmod(partial, 0o755)
+    os.replace(partial, path)  # a job never finds half a client
 
 
 def warm_up() -> None:
@@ -361,9 +413,10 @@ class Worker:
 
 
 def start(log_path: str) -> Worker | None:
-    """Start ``allanflow worker`` (the executable the jobs run) and point this process' environment,
-    which every job inherits, to its socket. Returns immediately: jobs that start before the worker
-    has finished its imports run in their own processes. None when no ``allanflow`` is on the PATH."""
+    """Start ``allanflow worker`` (the executable the jobs run), wait until its socket listens (a
+    fraction of a second: its imports come after) and point this process' environment, which every job
+    inherits, to the socket and to the worker's client (first on the PATH). None when no ``allanflow``
+    is on the PATH; a worker that does not come up leaves the jobs running in their own processes."""
     import shutil
     import subprocess
     import tempfile
@@ -372,11 +425,17 @@ def start(log_path: str) -> Worker | None:
     if executable is None:
         return None
     folder = tempfile.mkdtemp(prefix="allanflow-worker-")  # private (0700): only this user connects
-    path = os.path.join(folder, "socket")
+    path, client = os.path.join(folder, "socket"), os.path.join(folder, "bin", "allanflow")
+    os.mkdir(os.path.dirname(client))
     os.makedirs(os.path.dirname(log_path) or ".", exist_ok=True)
-    process = subprocess.Popen([executable, "worker", f"--socket={path}", f"--log={log_path}"],
+    process = subprocess.Popen([executable, "worker", f"--socket={path}", f"--log={log_path}", f"--client={client}"],
                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)  # fmt: skip
+    deadline = time.monotonic() + START_WAIT_S
+    while not os.path.exists(path) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
     os.environ[ENV] = path
+    if os.path.exists(client):
+        os.environ["PATH"] = os.pathsep.join([os.path.dirname(client), os.environ.get("PATH", "")])
     return Worker(process, folder)
 
 
@@ -388,6 +447,9 @@ def stop(worker: Worker | None) -> None:
     os.environ.pop(ENV, None)
     if worker is None:
         return
+    client_folder = os.path.join(worker.folder, "bin")
+    path = os.environ.get("PATH", "").split(os.pathsep)
+    os.environ["PATH"] = os.pathsep.join(entry for entry in path if entry != client_folder)
     worker.process.terminate()
     try:
         worker.process.wait(timeout=STOP_WAIT_S + 5)
