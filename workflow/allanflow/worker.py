@@ -348,7 +348,10 @@ def _run_child(conn: socket.socket, fds: list[int], request: dict, run_command) 
             signal.signal(signum, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
         sys.argv = ["allanflow", *request["argv"]]
-        conn.sendall(_frame({"pid": os.getpid()}))
+        try:
+            conn.sendall(_frame({"pid": os.getpid()}))
+        except OSError:  # the job's process is gone: it stopped waiting and ran the command itself
+            os._exit(1)
         threading.Thread(target=_end_with_job, args=(conn, done), daemon=True).start()
         code = run_command(request["argv"])
     except SystemExit as stop:  # argparse: --help, or a bad option (its message is on stderr)
