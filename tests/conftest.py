@@ -102,6 +102,19 @@ def built(tmp_path_factory, repo):
     return root
 
 
+def assert_every_stage_job_served(results: Path) -> list[str]:
+    """Every stage job of the run (one ``benchmark:`` file each) has its line in the worker's log, with
+    exit status 0; returns the lines."""
+    from allanflow.worker import COMMANDS
+
+    lines = (results / "logs" / "worker.log").read_text().splitlines()
+    assert lines and all("\texit 0\t" in line for line in lines), lines
+    served = sorted(tuple(line.split("\t")[:2]) for line in lines)
+    jobs = sorted((stage, tsv.stem) for stage in COMMANDS for tsv in (results / "benchmarks" / stage).glob("*.tsv"))
+    assert served == [job for job in jobs if job != ("compare", "inputs")]  # inputs: a rule's own Python
+    return lines
+
+
 def assert_outputs_match_schemas(results: Path, repo: Path) -> int:
     """Every session's JSON files and Parquet metadata validate against the schemas published in
     docs/schemas/ (with jsonschema, independently of the contracts that wrote them); returns how many

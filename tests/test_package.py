@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import make_project
+from conftest import assert_every_stage_job_served, make_project
 
 
 def _source_copy(repo: Path, dest: Path) -> Path:
@@ -50,3 +50,4 @@ def test_a_non_editable_install_runs_the_workflow(tmp_path, repo):
     assert result.returncode == 0, result.stderr[-3000:]
     assert (project / "results" / "comparison" / "report.html").is_file()
     assert (project / "results" / "m1" / "report.html").stat().st_size > 10_000
+    assert_every_stage_job_served(project / "results")  # by the worker's client, from the installed package

@@ -10,7 +10,14 @@ import polars as pl
 import pytest
 import yaml
 from allanflow.simulate import PROFILES, simulate_session, write_mpu6050_log
-from conftest import SESSION_FILES, assert_outputs_match_schemas, make_project, scheduled, snakemake
+from conftest import (
+    SESSION_FILES,
+    assert_every_stage_job_served,
+    assert_outputs_match_schemas,
+    make_project,
+    scheduled,
+    snakemake,
+)
 
 
 def test_builds_every_contract_output(built):
@@ -191,14 +198,7 @@ def test_every_check_a_session_reports_can_be_overridden_by_policy(built):
 
 def test_a_local_run_serves_every_stage_job_from_the_worker(built):
     # the jobs that start while the worker imports wait for it; the comparison comes last
-    from allanflow.worker import COMMANDS
-
-    lines = (built / "results" / "logs" / "worker.log").read_text().splitlines()
-    assert lines and all("\texit 0\t" in line for line in lines)
-    served = sorted(tuple(line.split("\t")[:2]) for line in lines)
-    benchmarks = built / "results" / "benchmarks"
-    jobs = sorted((stage, tsv.stem) for stage in COMMANDS for tsv in (benchmarks / stage).glob("*.tsv"))
-    assert served == [job for job in jobs if job != ("compare", "inputs")]  # inputs: a rule's own Python
+    lines = assert_every_stage_job_served(built / "results")
     assert lines[-1].startswith("compare\tcomparison\t")
 
 
