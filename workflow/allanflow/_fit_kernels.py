@@ -103,3 +103,86 @@ def lowest_faces(value, solutions, scale):  # pragma: no cover - compiled
         for c in range(p):
             out[k, c] = out[k, c] / scale[k, c]
     return out
+
+
+@njit(cache=True)
+def small_solves(g, c):  # pragma: no cover - compiled
+    """``np.linalg.solve(g, c)[:, :, 0]`` for a stack of small systems g (B, s, s), c (B, s, 1), s <= 5,
+    and whether every system went the common way (see below; False: the caller solves the stack with numpy).
+
+    numpy hands each system to LAPACK's dgesv; for a matrix this small OpenBLAS's dgesv is its unblocked
+    left-looking LU (getf2: a column's dot products with the rows above, then a matrix-vector update of
+    the rows below, the first largest pivot, the rows below scaled by its reciprocal), then the swaps and
+    two triangular solves by axpy (the lower with unit diagonal, the upper dividing by the diagonal).
+    Its kernels sum short vectors in order without fused multiply-adds, as done here: the same bits, which
+    :func:`allanflow.fit._small_solve_is_exact` verifies against numpy on this machine before it is used.
+    A pivot that is 0, subnormal or not finite (where dgesv stops or skips its scaling) or a result that
+    is not finite returns False."""
+    n_systems, s, _ = g.shape
+    out = np.empty((n_systems, s))
+    lu = np.empty((s, s))
+    b = np.empty(s)
+    piv = np.empty(s, np.int64)
+    for q in range(n_systems):
+        for i in range(s):
+            b[i] = c[q, i, 0]
+            for j in range(s):
+                lu[i, j] = g[q, i, j]
+        for j in range(s):
+            for i in range(j):  # the earlier pivots' swaps, applied to this column
+                ip = piv[i]
+                if ip != i:
+                    lu[i, j], lu[ip, j] = lu[ip, j], lu[i, j]
+            for i in range(1, j):  # the strided dot kernel: one accumulator (+ the second's 0.0)
+                t = 0.0
+                for k in range(i):
+                    t = t + lu[k, j] * lu[i, k]
+                lu[i, j] = lu[i, j] - (t + 0.0)
+            if j > 0:
+                first = j
+                if s - j >= 4:  # gemv's four-row kernel, here of one column (alpha = -1 folded into x)
+                    for r in range(j, j + 4):
+                        lu[r, j] = lu[r, j] + lu[r, 0] * (-lu[0, j])
+                    first = j + 4
+                for r in range(first, s):  # gemv's remaining rows: a sum per row, then y += -1 * sum
+                    t = 0.0
+                    for k in range(j):
+                        t = t + lu[r, k] * lu[k, j]
+                    lu[r, j] = lu[r, j] - t
+            jp = j
+            best = abs(lu[j, j])
+            for i in range(j + 1, s):
+                if abs(lu[i, j]) > best:
+                    best, jp = abs(lu[i, j]), i
+            piv[j] = jp
+            pivot = lu[jp, j]
+            if not (abs(pivot) >= 2.2250738585072014e-308 and abs(pivot) < np.inf):
+                return out, False
+            reciprocal = 1.0 / pivot
+            if jp != j:
+                for k in range(j + 1):
+                    lu[j, k], lu[jp, k] = lu[jp, k], lu[j, k]
+            for i in range(j + 1, s):
+                lu[i, j] = reciprocal * lu[i, j]
+        for i in range(s):
+            ip = piv[i]
+            if ip != i:
+                b[i], b[ip] = b[ip], b[i]
+        for i in range(s - 1):  # L y = b, unit diagonal, column by column
+            da = -b[i]
+            for k in range(i + 1, s):
+                b[k] = b[k] + da * lu[k, i]
+        for r in range(s - 1, -1, -1):  # U x = y, from the last row up
+            b[r] = b[r] / lu[r, r]
+            da = -b[r]
+            for k in range(r):
+                b[k] = b[k] + da * lu[k, r]
+        for i in range(s):
+            if not abs(b[i]) < np.inf:
+                return out, False
+            out[q, i] = b[i]
+        for i in range(s):
+            for j in range(s):
+                if not abs(lu[i, j]) < np.inf:
+                    return out, False
+    return out, True

@@ -526,7 +526,7 @@ def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]
     for which, index in _faces_by_size(p):
         g, c = _fit_kernels.face_systems(gram, rhs, index)
         try:
-            x = np.linalg.solve(g, c)[:, :, 0]
+            x = _stack_solve(g, c)
         except np.linalg.LinAlgError:
             x = np.concatenate([_solve_face(gram[:, faces[k]][:, :, faces[k]], rhs[:, faces[k], None]) for k in which])
         _fit_kernels.store_faces(c, x, which, index, value, solutions)  # at the face's minimiser x'Gx = rhs'x
@@ -542,6 +542,40 @@ def _faces_by_size(p: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
         which = [k for k, face in enumerate(faces) if len(face) == size]
         groups.append((np.array(which), np.array([faces[k] for k in which])))
     return tuple(groups)
+
+
+def _stack_solve(g: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(g, c)[:, :, 0]`` for a stack of systems (B, s, s), (B, s, 1), s <= 5: by
+    :func:`allanflow._fit_kernels.small_solves` (the same arithmetic as this numpy's LAPACK, without
+    its per-matrix call cost, which was a quarter of the fit) where that is verified to give numpy's bits."""
+    if g.shape[1] <= SMALL_SOLVE_MAX and _small_solve_is_exact():
+        from allanflow import _fit_kernels
+
+        x, common = _fit_kernels.small_solves(g, c)
+        if common:
+            return x
+    return np.linalg.solve(g, c)[:, :, 0]
+
+
+SMALL_SOLVE_MAX = 5
+
+
+@functools.cache
+def _small_solve_is_exact() -> bool:
+    """Whether the kernel solves as numpy's LAPACK does here, bit for bit, on a fixed battery of systems
+    of every size (well and badly conditioned, symmetric and not): another LAPACK, or kernels that fuse
+    multiply-adds, differs on most of them, and numpy then solves every stack itself."""
+    from allanflow import _fit_kernels
+
+    rng = np.random.default_rng(20261213)
+    for size in range(1, SMALL_SOLVE_MAX + 1):
+        a = rng.standard_normal((400, size + 3, size)) * np.exp(rng.uniform(-8.0, 8.0, (400, 1, size)))
+        for g in (np.matmul(a.transpose(0, 2, 1), a), rng.standard_normal((400, size, size))):
+            c = rng.standard_normal((400, size, 1))
+            x, common = _fit_kernels.small_solves(g, c)
+            if not common or x.tobytes() != np.linalg.solve(g, c)[:, :, 0].tobytes():
+                return False
+    return True
 
 
 def _solve_face(g: np.ndarray, c: np.ndarray) -> np.ndarray:
