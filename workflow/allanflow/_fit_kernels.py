@@ -186,3 +186,53 @@ def small_solves(g, c):  # pragma: no cover - compiled
                 if not abs(lu[i, j]) < np.inf:
                     return out, False
     return out, True
+
+
+@njit(cache=True)
+def unit_phases(z_q, z_n, y_b, z_k, rate_hz, tau0, out):  # pragma: no cover - compiled
+    """The mean-free phases (5, n + 1) into ``out`` of the five terms at unit coefficient from their
+    draws (z_q: n + 1 normals, z_n and z_k: n, y_b: the flicker series), for n <= BLOCK_POINTS:
+    ``rate_to_phase(term_series(term, 1.0, n, rate_hz, rng), tau0)`` of each term, which in one block is
+    a sum of the rates in index order, their mean (numpy's sum of that one block sum, over n) and a
+    running sum of the rate minus the mean times tau0. Each term's sums run in its own order as there;
+    the five run side by side, so the adder is not waiting on one chain (and a block that has one
+    block sum needs no second pass for its offsets).
+
+    The rates as term_series makes them at value 1.0 (times 1.0 is exact): Q ``np.diff(z_q) / dt``,
+    N ``sqrt(rate_hz) * z_n``, K ``np.cumsum(sqrt(dt) * z_k)`` (in order, from its first term), R
+    ``dt * i``; dt = 1 / rate_hz."""
+    n = z_n.size
+    dt = 1.0 / rate_hz
+    c_n = 1.0 * np.sqrt(rate_hz)
+    c_k = 1.0 * np.sqrt(dt)
+    c_r = 1.0 * dt
+    rates = np.empty((5, n))
+    s0 = s1 = s2 = s3 = s4 = 0.0
+    k = 0.0
+    for i in range(n):
+        q = (1.0 * z_q[i + 1] - 1.0 * z_q[i]) / dt
+        w = c_n * z_n[i]
+        b = y_b[i]
+        k = c_k * z_k[i] if i == 0 else k + c_k * z_k[i]
+        r = c_r * np.float64(i)
+        rates[0, i], rates[1, i], rates[2, i], rates[3, i], rates[4, i] = q, w, b, k, r
+        s0 += q * 1.0 - 0.0
+        s1 += w * 1.0 - 0.0
+        s2 += b * 1.0 - 0.0
+        s3 += k * 1.0 - 0.0
+        s4 += r * 1.0 - 0.0
+    m0, m1, m2, m3, m4 = (s0 + 0.0) / n, (s1 + 0.0) / n, (s2 + 0.0) / n, (s3 + 0.0) / n, (s4 + 0.0) / n
+    r0 = r1 = r2 = r3 = r4 = 0.0
+    for j in range(5):
+        out[j, 0] = 0.0
+    for i in range(n):
+        r0 += rates[0, i] * 1.0 - m0
+        r1 += rates[1, i] * 1.0 - m1
+        r2 += rates[2, i] * 1.0 - m2
+        r3 += rates[3, i] * 1.0 - m3
+        r4 += rates[4, i] * 1.0 - m4
+        out[0, i + 1] = r0 * tau0
+        out[1, i + 1] = r1 * tau0
+        out[2, i + 1] = r2 * tau0
+        out[3, i + 1] = r3 * tau0
+        out[4, i + 1] = r4 * tau0

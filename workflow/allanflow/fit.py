@@ -286,6 +286,24 @@ def _draw_code_version() -> dict:
 
 def _unit_phases(rate_hz: float, n: int, rng: np.random.Generator) -> np.ndarray:
     """Mean-free phases (5, n + 1) of one simulated record of each term at unit coefficient."""
+    from allanflow._kernels import BLOCK_POINTS
+    from allanflow.simulate import flicker_noise
+
+    if not 1 <= n <= BLOCK_POINTS:
+        return _unit_phases_by_term(rate_hz, n, rng)
+    # the draws of term_series(term, 1.0, ...) in the order of TERMS (R draws none), then their phases
+    z_q, z_n = rng.standard_normal(n + 1), rng.standard_normal(n)
+    y_b = flicker_noise(n, rate_hz, 1.0, rng)
+    z_k = rng.standard_normal(n)
+    from allanflow import _fit_kernels
+
+    out = np.empty((len(TERMS), n + 1))
+    _fit_kernels.unit_phases(z_q, z_n, y_b, z_k, rate_hz, 1.0 / rate_hz, out)
+    return out
+
+
+def _unit_phases_by_term(rate_hz: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """:func:`_unit_phases` term by term (any n; the code the kernel stands for)."""
     from allanflow.allan import rate_to_phase
     from allanflow.simulate import term_series
 
