@@ -20,6 +20,10 @@ from allanflow.fit import (
     _Profile,
     _profile_thetas,
     _rows_wrss,
+    _small_solve_is_exact,
+    _stack_solve,
+    _unit_phases,
+    _unit_phases_by_term,
     bootstrap_ratios,
     design,
     nnls_solution,
@@ -200,3 +204,54 @@ def test_bootstrap_of_fits_sharing_a_simulation_is_unchanged_by_a_cache(tmp_path
     for _ in range(3):
         cached = bootstrap_ratios(fits, 12, seed=3, cache_dir=str(tmp_path))
         assert all(same(c, f) for c, f in zip(cached, fresh))
+
+
+def small_systems(seed: int, size: int, n: int = 3000):
+    """Stacks of systems (n, size, size), (n, size, 1): the faces' normal equations of bootstrap problems,
+    Gram matrices of columns scaled over 16 decades, and general matrices."""
+    rng = np.random.default_rng(seed)
+    basis, _, draws, sigma = problems(seed, n_batch=n // 10)
+    a, w, _ = _fit_kernels.scaled_problems(basis, draws, sigma)
+    gram = np.matmul(a.transpose(0, 2, 1), a)
+    rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
+    _, index = _faces_by_size(5)[size - 1]
+    yield _fit_kernels.face_systems(gram, rhs, index)
+    columns = rng.standard_normal((n, size + 2, size)) * 10.0 ** rng.uniform(-8, 8, (n, 1, size))
+    yield np.matmul(columns.transpose(0, 2, 1), columns), rng.standard_normal((n, size, 1))
+    yield rng.standard_normal((n, size, size)), rng.standard_normal((n, size, 1)) * 1e-3
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 4, 5])
+def test_small_solves_give_the_bits_of_numpys_lapack(size):
+    for g, c in small_systems(size, size):
+        reference = np.linalg.solve(g, c)[:, :, 0]
+        assert same(_stack_solve(g, c), reference)
+        if not _small_solve_is_exact():
+            pytest.skip("this numpy's LAPACK rounds otherwise: numpy solves every stack (checked above)")
+        x, common = _fit_kernels.small_solves(g, c)
+        assert common and same(x, reference)
+
+
+def test_small_solves_leave_singular_and_non_finite_systems_to_numpy():
+    rng = np.random.default_rng(4)
+    g, c = rng.standard_normal((50, 3, 3)), rng.standard_normal((50, 3, 1))
+    singular = g.copy()
+    singular[7, :, 2] = singular[7, :, 0]  # an exactly dependent column: numpy raises, so must the fit's solve
+    assert not _fit_kernels.small_solves(singular, c)[1]
+    with pytest.raises(np.linalg.LinAlgError):
+        _stack_solve(singular, c)
+    for bad in (np.nan, np.inf, 1e-310):
+        odd = g.copy()
+        odd[3] = bad * np.eye(3) if bad == 1e-310 else odd[3] * bad
+        assert not _fit_kernels.small_solves(odd, c)[1]
+        with np.errstate(all="ignore"):
+            assert same(_stack_solve(odd, c), np.linalg.solve(odd, c)[:, :, 0])
+
+
+@pytest.mark.parametrize(("n", "rate_hz"), [(1, 3.0), (2, 1 / 0.257), (7, 1 / 0.257), (4096, 100.0),
+                                              (32_727, 100 / 22), (32_768, 100 / 22), (32_769, 7.3)])  # fmt: skip
+def test_unit_phases_kernel_gives_the_bits_of_term_series_and_rate_to_phase(n, rate_hz):
+    for seed in range(3):
+        fast, slow = np.random.default_rng(seed), np.random.default_rng(seed)
+        assert same(_unit_phases(rate_hz, n, fast), _unit_phases_by_term(rate_hz, n, slow))
+        assert same(fast.standard_normal(4), slow.standard_normal(4))  # the stream left where it was

@@ -274,7 +274,7 @@ def _draw_code_version() -> dict:
     import scipy
 
     source = hashlib.sha256()
-    for module in ("fit", "simulate", "allan", "_kernels", "domain", "simcache"):  # found, not imported
+    for module in ("fit", "simulate", "allan", "_kernels", "_fit_kernels", "domain", "simcache"):  # found, not imported
         with open(importlib.util.find_spec(f"allanflow.{module}").origin, "rb") as fh:
             source.update(fh.read())
     return {"source": source.hexdigest(), "python": sys.version, "numpy": np.__version__, "scipy": scipy.__version__,
