@@ -8,8 +8,9 @@ archive <commit> | tar -x -C DIR``). Each contender is one process that imports 
 as a worker child has them, and runs the ``allanflow fit`` command on every session per round; the rounds
 alternate between the contenders (A B C A B C ...), each figure is the CPU time (time.process_time) of
 one fit, and the noise.json files of every contender must be byte for byte the baseline's. Contenders:
-the baseline, this tree without the bootstrap cache, and this tree with a cache that holds the session
-shape's entry (what every session after the second of a same-shape run sees).
+the baseline and this tree, each with a bootstrap cache that has never seen the session's shape (a fresh
+folder per fit: every session of a run whose sessions all differ in length) and with a cache that holds
+the shape's entry (what every session after the second of a same-shape run sees).
 """
 
 from __future__ import annotations
@@ -58,7 +59,8 @@ def child(code: str, project: str) -> None:
             args = ["fit", f"--allan=results/{s}/allan.parquet", f"--qc=results/{s}/qc.json",
                     f"--settings={settings}", f"--noise={out}/noise.json"]  # fmt: skip
             if request["cache"]:
-                args.append(f"--cache={request['cache']}")
+                cache = tempfile.mkdtemp(dir=request["cache"]) if request.get("fresh") else request["cache"]
+                args.append(f"--cache={cache}")
             start = time.process_time()
             main(args, forward=False)
             cpu[s] = time.process_time() - start
@@ -66,15 +68,18 @@ def child(code: str, project: str) -> None:
 
 
 class Contender:
-    def __init__(self, name: str, code: Path, project: str, cache: str | None, out: Path) -> None:
-        self.name, self.cache, self.out = name, cache, out
+    def __init__(self, name: str, code: Path, project: str, cache: str, out: Path, fresh: bool = False) -> None:
+        self.name, self.cache, self.out, self.fresh = name, cache, out, fresh
+        Path(cache).mkdir(parents=True, exist_ok=True)
         self.proc = subprocess.Popen([sys.executable, __file__, "--child", str(code), "--project", project],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                      text=True)  # fmt: skip
         self.runs: list[float] = []
 
     def round(self, sessions: list[str]) -> dict[str, float]:
-        self.proc.stdin.write(json.dumps({"sessions": sessions, "out": str(self.out), "cache": self.cache}) + "\n")
+        self.proc.stdin.write(
+            json.dumps({"sessions": sessions, "out": str(self.out), "cache": self.cache, "fresh": self.fresh}) + "\n"
+        )
         self.proc.stdin.flush()
         return json.loads(self.proc.stdout.readline())
 
@@ -96,12 +101,17 @@ def main() -> None:
     print(machine_line())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        contenders = [Contender("baseline", Path(a.baseline), a.project, None, tmp / "baseline"),
-                      Contender("this tree, no cache", HERE, a.project, None, tmp / "nocache"),
-                      Contender("this tree, cache", HERE, a.project, str(tmp / "cache"), tmp / "cache-out")]  # fmt: skip
-        for c in contenders:  # warm-up: lazy imports, numba's caches; the cache contender marks, then writes
-            c.round(sessions[:1])
-        contenders[2].round(sessions[:1])
+        contenders = [Contender("baseline, shape not cached", Path(a.baseline), a.project, str(tmp / "base-unseen"),
+                                tmp / "baseline", fresh=True),
+                      Contender("this tree, shape not cached", HERE, a.project, str(tmp / "unseen"), tmp / "unseen-out",
+                                fresh=True),
+                      Contender("baseline, cache hit", Path(a.baseline), a.project, str(tmp / "base-cache"),
+                                tmp / "base-cache-out"),
+                      Contender("this tree, cache hit", HERE, a.project, str(tmp / "cache"), tmp / "cache-out")]  # fmt: skip
+        for c in contenders:  # warm-up: lazy imports, numba's caches; a cache contender marks, then writes
+            c.round(sessions)
+            if not c.fresh:
+                c.round(sessions)
         for _ in range(a.repeat):
             for c in contenders:
                 c.runs += list(c.round(sessions).values())
@@ -115,9 +125,11 @@ def main() -> None:
             t = Timing(tuple(c.runs))
             print(f"{c.name}: CPU per fit median {t.median:.3f} s, best {t.best:.3f} s "
                   f"({len(c.runs)} fits, {len(sessions)} sessions x {a.repeat}); noise.json identical to the baseline: {same}")  # fmt: skip
-        for c in contenders[1:]:
-            print(ratio_line(f"CPU per fit, {c.name}", Timing(tuple(c.runs)), Timing(tuple(base.runs)), "baseline"))
-            print(f"  = {statistics.median(c.runs) / statistics.median(base.runs):.2f} of the baseline's CPU")
+        for ours, theirs in ((contenders[1], base), (contenders[3], contenders[2])):
+            print(ratio_line(f"CPU per fit, {ours.name}", Timing(tuple(ours.runs)), Timing(tuple(theirs.runs)),
+                             theirs.name))  # fmt: skip
+            print(f"  = {statistics.median(ours.runs) / statistics.median(theirs.runs):.2f} of the baseline's CPU, "
+                  f"{statistics.median(theirs.runs) - statistics.median(ours.runs):.3f} s less per fit")  # fmt: skip
     print(machine_line())
 
 

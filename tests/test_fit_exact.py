@@ -21,7 +21,6 @@ from allanflow.fit import (
     _profile_thetas,
     _rows_wrss,
     _small_solve_is_exact,
-    _stack_solve,
     _unit_phases,
     _unit_phases_by_term,
     bootstrap_ratios,
@@ -223,29 +222,46 @@ def small_systems(seed: int, size: int, n: int = 3000):
 
 @pytest.mark.parametrize("size", [1, 2, 3, 4, 5])
 def test_small_solves_give_the_bits_of_numpys_lapack(size):
+    if not _small_solve_is_exact():
+        pytest.skip("this numpy's LAPACK rounds otherwise: numpy solves every stack")
     for g, c in small_systems(size, size):
-        reference = np.linalg.solve(g, c)[:, :, 0]
-        assert same(_stack_solve(g, c), reference)
-        if not _small_solve_is_exact():
-            pytest.skip("this numpy's LAPACK rounds otherwise: numpy solves every stack (checked above)")
         x, common = _fit_kernels.small_solves(g, c)
-        assert common and same(x, reference)
+        assert common and same(x, np.linalg.solve(g, c)[:, :, 0])
+
+
+def test_faces_solved_in_place_as_numpy_solves_and_stores_them():
+    if not _small_solve_is_exact():
+        pytest.skip("this numpy's LAPACK rounds otherwise: numpy solves every stack")
+    for seed in range(4):
+        basis, _, draws, sigma = problems(seed)
+        a, w, _ = _fit_kernels.scaled_problems(basis, draws, sigma)
+        gram = np.matmul(a.transpose(0, 2, 1), a)
+        rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
+        fused = np.full((31, gram.shape[0]), 7.0), np.zeros((31, gram.shape[0], 5))
+        stored = np.full((31, gram.shape[0]), 7.0), np.zeros((31, gram.shape[0], 5))
+        for which, index in _faces_by_size(5):
+            assert _fit_kernels.solve_faces(gram, rhs, which, index, *fused)
+            g, c = _fit_kernels.face_systems(gram, rhs, index)
+            _fit_kernels.store_faces(c, np.linalg.solve(g, c)[:, :, 0], which, index, *stored)
+        assert same(fused[0], stored[0]) and same(fused[1], stored[1])
 
 
 def test_small_solves_leave_singular_and_non_finite_systems_to_numpy():
     rng = np.random.default_rng(4)
     g, c = rng.standard_normal((50, 3, 3)), rng.standard_normal((50, 3, 1))
     singular = g.copy()
-    singular[7, :, 2] = singular[7, :, 0]  # an exactly dependent column: numpy raises, so must the fit's solve
+    singular[7, :, 2] = singular[7, :, 0]  # an exactly dependent column (numpy raises)
     assert not _fit_kernels.small_solves(singular, c)[1]
-    with pytest.raises(np.linalg.LinAlgError):
-        _stack_solve(singular, c)
+    gram, rhs = np.zeros((2, 3, 3)), np.ones((2, 3))
+    gram[:] = np.eye(3)
+    gram[1, 2, 2] = 0.0  # a face of the second problem singular: the size goes to numpy
+    which, index = _faces_by_size(3)[2]
+    assert not _fit_kernels.solve_faces(gram, rhs, which, index, np.zeros((7, 2)), np.zeros((7, 2, 3)))
     for bad in (np.nan, np.inf, 1e-310):
         odd = g.copy()
         odd[3] = bad * np.eye(3) if bad == 1e-310 else odd[3] * bad
         assert not _fit_kernels.small_solves(odd, c)[1]
-        with np.errstate(all="ignore"):
-            assert same(_stack_solve(odd, c), np.linalg.solve(odd, c)[:, :, 0])
+    assert not _fit_kernels.small_solves(rng.standard_normal((4, 6, 6)), rng.standard_normal((4, 6, 1)))[1]
 
 
 @pytest.mark.parametrize(("n", "rate_hz"), [(1, 3.0), (2, 1 / 0.257), (7, 1 / 0.257), (4096, 100.0),
@@ -255,3 +271,28 @@ def test_unit_phases_kernel_gives_the_bits_of_term_series_and_rate_to_phase(n, r
         fast, slow = np.random.default_rng(seed), np.random.default_rng(seed)
         assert same(_unit_phases(rate_hz, n, fast), _unit_phases_by_term(rate_hz, n, slow))
         assert same(fast.standard_normal(4), slow.standard_normal(4))  # the stream left where it was
+
+
+def flicker_reference(n, rate_hz, b, rng):
+    """flicker_noise as it was, its amplitude computed on every call."""
+    import math
+
+    import scipy.fft
+
+    n_fft = scipy.fft.next_fast_len(n, real=True)
+    f = np.fft.rfftfreq(n_fft, d=1.0 / rate_hz)
+    psd = np.zeros_like(f)
+    psd[1:] = b * b / (math.pi * f[1:])
+    amplitude = np.sqrt(psd * n_fft * rate_hz / 2.0)
+    spectrum = amplitude * (rng.standard_normal(f.size) + 1j * rng.standard_normal(f.size)) / math.sqrt(2)
+    return scipy.fft.irfft(spectrum, n_fft)[:n]
+
+
+@pytest.mark.parametrize(("n", "rate_hz", "b"), [(2, 3.0, 1.0), (4097, 100.0, 1.0), (32_727, 100 / 22, 2.5e-4),
+                                                 (1013, 1 / 0.257, 1.0)])  # fmt: skip
+def test_flicker_amplitude_made_once_gives_the_bits_of_the_per_draw_code(n, rate_hz, b):
+    from allanflow.simulate import flicker_noise
+
+    fast, slow = np.random.default_rng(n), np.random.default_rng(n)
+    for _ in range(3):  # the first call computes the amplitude, the next ones reuse it
+        assert same(flicker_noise(n, rate_hz, b, fast), flicker_reference(n, rate_hz, b, slow))

@@ -3,8 +3,10 @@
 Each does, element by element, the arithmetic of the numpy expression named in its docstring, in the same
 order and without fastmath (every quotient, product, sum and square root rounds as numpy's does), so it
 gives the same bits; what it saves is numpy's per-call and broadcasting overhead on these small arrays,
-which took half the fit's time. The matrix products and the linear solves stay with numpy: BLAS and
-LAPACK sum in orders of their own. tests/test_fit.py holds every kernel to its numpy expression.
+which took half the fit's time. The matrix products stay with numpy: BLAS sums in orders of its own. The
+faces' small linear systems are solved with the arithmetic of this numpy's LAPACK (see :func:`_lu_solve`),
+used only where it is verified to give numpy's bits. tests/test_fit_exact.py holds every kernel to its
+numpy expression.
 """
 
 from __future__ import annotations
@@ -108,7 +110,53 @@ def lowest_faces(value, solutions, scale):  # pragma: no cover - compiled
 @njit(cache=True)
 def small_solves(g, c):  # pragma: no cover - compiled
     """``np.linalg.solve(g, c)[:, :, 0]`` for a stack of small systems g (B, s, s), c (B, s, 1), s <= 5,
-    and whether every system went the common way (see below; False: the caller solves the stack with numpy).
+    and whether every system went the common way (see :func:`_lu_solve`; False: solve the stack with numpy)."""
+    n_systems, s, _ = g.shape
+    out = np.empty((n_systems, s))
+    lu, b, piv = np.empty((s, s)), np.empty(s), np.empty(s, np.int64)
+    for q in range(n_systems):
+        for i in range(s):
+            b[i] = c[q, i, 0]
+            for j in range(s):
+                lu[i, j] = g[q, i, j]
+        if not _lu_solve(lu, b, piv):
+            return out, False
+        out[q] = b
+    return out, True
+
+
+@njit(cache=True)
+def solve_faces(gram, rhs, which, index, value, solutions):  # pragma: no cover - compiled
+    """``store_faces(c, small_solves(g, c)[0], which, index, value, solutions)`` for ``g, c =
+    face_systems(gram, rhs, index)``, each system built, solved and stored in turn (no stack of them);
+    False where a system is not solved the common way (the caller then solves this size with numpy, which
+    writes every entry written here again)."""
+    n_problems = gram.shape[0]
+    size = index.shape[1]
+    lu, b, piv = np.empty((size, size)), np.empty(size), np.empty(size, np.int64)
+    for f in range(index.shape[0]):
+        for k in range(n_problems):
+            for i in range(size):
+                b[i] = rhs[k, index[f, i]]
+                for j in range(size):
+                    lu[i, j] = gram[k, index[f, i], index[f, j]]
+            if not _lu_solve(lu, b, piv):
+                return False
+            s = 0.0
+            inside = True
+            for i in range(size):
+                s += rhs[k, index[f, i]] * b[i]
+                if not b[i] > 0:
+                    inside = False
+                solutions[which[f], k, index[f, i]] = b[i]
+            value[which[f], k] = -s if inside else np.inf
+    return True
+
+
+@njit(cache=True)
+def _lu_solve(lu, b, piv):  # pragma: no cover - compiled
+    """Solve lu x = b in place (x into b; lu, s x s with s <= 5, overwritten by its factors) as numpy's
+    ``np.linalg.solve`` does with this numpy's LAPACK, and say whether the system went the common way.
 
     numpy hands each system to LAPACK's dgesv; for a matrix this small OpenBLAS's dgesv is its unblocked
     left-looking LU (getf2: a column's dot products with the rows above, then a matrix-vector update of
@@ -116,76 +164,65 @@ def small_solves(g, c):  # pragma: no cover - compiled
     two triangular solves by axpy (the lower with unit diagonal, the upper dividing by the diagonal).
     Its kernels sum short vectors in order without fused multiply-adds, as done here: the same bits, which
     :func:`allanflow.fit._small_solve_is_exact` verifies against numpy on this machine before it is used.
-    A pivot that is 0, subnormal or not finite (where dgesv stops or skips its scaling) or a result that
-    is not finite returns False."""
-    n_systems, s, _ = g.shape
-    out = np.empty((n_systems, s))
-    lu = np.empty((s, s))
-    b = np.empty(s)
-    piv = np.empty(s, np.int64)
-    for q in range(n_systems):
-        for i in range(s):
-            b[i] = c[q, i, 0]
-            for j in range(s):
-                lu[i, j] = g[q, i, j]
-        for j in range(s):
-            for i in range(j):  # the earlier pivots' swaps, applied to this column
-                ip = piv[i]
-                if ip != i:
-                    lu[i, j], lu[ip, j] = lu[ip, j], lu[i, j]
-            for i in range(1, j):  # the strided dot kernel: one accumulator (+ the second's 0.0)
-                t = 0.0
-                for k in range(i):
-                    t = t + lu[k, j] * lu[i, k]
-                lu[i, j] = lu[i, j] - (t + 0.0)
-            if j > 0:
-                first = j
-                if s - j >= 4:  # gemv's four-row kernel, here of one column (alpha = -1 folded into x)
-                    for r in range(j, j + 4):
-                        lu[r, j] = lu[r, j] + lu[r, 0] * (-lu[0, j])
-                    first = j + 4
-                for r in range(first, s):  # gemv's remaining rows: a sum per row, then y += -1 * sum
-                    t = 0.0
-                    for k in range(j):
-                        t = t + lu[r, k] * lu[k, j]
-                    lu[r, j] = lu[r, j] - t
-            jp = j
-            best = abs(lu[j, j])
-            for i in range(j + 1, s):
-                if abs(lu[i, j]) > best:
-                    best, jp = abs(lu[i, j]), i
-            piv[j] = jp
-            pivot = lu[jp, j]
-            if not (abs(pivot) >= 2.2250738585072014e-308 and abs(pivot) < np.inf):
-                return out, False
-            reciprocal = 1.0 / pivot
-            if jp != j:
-                for k in range(j + 1):
-                    lu[j, k], lu[jp, k] = lu[jp, k], lu[j, k]
-            for i in range(j + 1, s):
-                lu[i, j] = reciprocal * lu[i, j]
-        for i in range(s):
+    A pivot that is 0, subnormal or not finite (where dgesv stops or skips its scaling) or a factor or
+    result that is not finite returns False."""
+    s = b.size
+    if s > 5:  # beyond this size getf2's matrix-vector updates take kernels not mirrored here
+        return False
+    for j in range(s):
+        for i in range(j):  # the earlier pivots' swaps, applied to this column
             ip = piv[i]
             if ip != i:
-                b[i], b[ip] = b[ip], b[i]
-        for i in range(s - 1):  # L y = b, unit diagonal, column by column
-            da = -b[i]
-            for k in range(i + 1, s):
-                b[k] = b[k] + da * lu[k, i]
-        for r in range(s - 1, -1, -1):  # U x = y, from the last row up
-            b[r] = b[r] / lu[r, r]
-            da = -b[r]
-            for k in range(r):
-                b[k] = b[k] + da * lu[k, r]
-        for i in range(s):
-            if not abs(b[i]) < np.inf:
-                return out, False
-            out[q, i] = b[i]
-        for i in range(s):
-            for j in range(s):
-                if not abs(lu[i, j]) < np.inf:
-                    return out, False
-    return out, True
+                lu[i, j], lu[ip, j] = lu[ip, j], lu[i, j]
+        for i in range(1, j):  # the strided dot kernel: one accumulator (+ the second's 0.0)
+            t = 0.0
+            for k in range(i):
+                t = t + lu[k, j] * lu[i, k]
+            lu[i, j] = lu[i, j] - (t + 0.0)
+        if j > 0:
+            first = j
+            if s - j >= 4:  # gemv's four-row kernel, here of one column (alpha = -1 folded into x)
+                for r in range(j, j + 4):
+                    lu[r, j] = lu[r, j] + lu[r, 0] * (-lu[0, j])
+                first = j + 4
+            for r in range(first, s):  # gemv's remaining rows: a sum per row, then y += -1 * sum
+                t = 0.0
+                for k in range(j):
+                    t = t + lu[r, k] * lu[k, j]
+                lu[r, j] = lu[r, j] - t
+        jp = j
+        best = abs(lu[j, j])
+        for i in range(j + 1, s):
+            if abs(lu[i, j]) > best:
+                best, jp = abs(lu[i, j]), i
+        piv[j] = jp
+        if not (best >= 2.2250738585072014e-308 and best < np.inf):
+            return False
+        reciprocal = 1.0 / lu[jp, j]
+        if jp != j:
+            for k in range(j + 1):
+                lu[j, k], lu[jp, k] = lu[jp, k], lu[j, k]
+        for i in range(j + 1, s):
+            lu[i, j] = reciprocal * lu[i, j]
+    for i in range(s):
+        ip = piv[i]
+        if ip != i:
+            b[i], b[ip] = b[ip], b[i]
+    for i in range(s - 1):  # L y = b, unit diagonal, column by column
+        da = -b[i]
+        for k in range(i + 1, s):
+            b[k] = b[k] + da * lu[k, i]
+    for r in range(s - 1, -1, -1):  # U x = y, from the last row up
+        b[r] = b[r] / lu[r, r]
+        da = -b[r]
+        for k in range(r):
+            b[k] = b[k] + da * lu[k, r]
+    finite = 0.0  # stays 0 unless some factor or result is inf or NaN
+    for i in range(s):
+        finite += b[i] * 0.0
+        for j in range(s):
+            finite += lu[i, j] * 0.0
+    return finite == 0.0
 
 
 @njit(cache=True)

@@ -211,15 +211,15 @@ def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int, cache_dir: st
     out = [np.empty((n_boot, tau.size)) for _ in fits]
     grids = [(_AvarOverModel(tau[usable], f.theta, sim_rate, n_sim + 1), _AvarOverModel(tau[short], f.theta, rate_hz, piece + 1))
              for f in fits]  # fmt: skip
+    coefficients = [np.sqrt(f.theta) if np.any(f.theta > 0) else None for f in fits]  # None: nothing to simulate
     for b, (record, short_record) in enumerate(unit_records(plan, n_boot, sim_seed, seed, cache_dir)):
-        for f, chi_rng, ratios, (grid, short_grid) in zip(fits, chi_rngs, out, grids):
+        for f, chi_rng, ratios, (grid, short_grid), c in zip(fits, chi_rngs, out, grids, coefficients):
             ratios[b] = chi_rng.chisquare(f.edf) / f.edf
-            if record is None or not np.any(f.theta > 0):
+            if record is None or c is None:
                 continue
-            coefficients = np.sqrt(f.theta)
-            ratios[b, usable] = grid(coefficients @ record)
+            ratios[b, usable] = grid(c @ record)
             if short_record is not None:
-                ratio = short_grid(coefficients @ short_record)
+                ratio = short_grid(c @ short_record)
                 ratios[b, short] = 1.0 + (ratio - 1.0) * math.sqrt(piece / n_samples)
     return out
 
@@ -542,9 +542,12 @@ def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]
     solutions = np.zeros((len(faces), n_batch, p))
     value = np.empty((len(faces), n_batch))
     for which, index in _faces_by_size(p):
+        small = index.shape[1] <= SMALL_SOLVE_MAX and _small_solve_is_exact()
+        if small and _fit_kernels.solve_faces(gram, rhs, which, index, value, solutions):
+            continue
         g, c = _fit_kernels.face_systems(gram, rhs, index)
         try:
-            x = _stack_solve(g, c)
+            x = np.linalg.solve(g, c)[:, :, 0]
         except np.linalg.LinAlgError:
             x = np.concatenate([_solve_face(gram[:, faces[k]][:, :, faces[k]], rhs[:, faces[k], None]) for k in which])
         _fit_kernels.store_faces(c, x, which, index, value, solutions)  # at the face's minimiser x'Gx = rhs'x
@@ -562,27 +565,15 @@ def _faces_by_size(p: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     return tuple(groups)
 
 
-def _stack_solve(g: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """``np.linalg.solve(g, c)[:, :, 0]`` for a stack of systems (B, s, s), (B, s, 1), s <= 5: by
-    :func:`allanflow._fit_kernels.small_solves` (the same arithmetic as this numpy's LAPACK, without
-    its per-matrix call cost, which was a quarter of the fit) where that is verified to give numpy's bits."""
-    if g.shape[1] <= SMALL_SOLVE_MAX and _small_solve_is_exact():
-        from allanflow import _fit_kernels
-
-        x, common = _fit_kernels.small_solves(g, c)
-        if common:
-            return x
-    return np.linalg.solve(g, c)[:, :, 0]
-
-
-SMALL_SOLVE_MAX = 5
+SMALL_SOLVE_MAX = 5  # the faces' systems have at most the five terms' columns
 
 
 @functools.cache
 def _small_solve_is_exact() -> bool:
-    """Whether the kernel solves as numpy's LAPACK does here, bit for bit, on a fixed battery of systems
-    of every size (well and badly conditioned, symmetric and not): another LAPACK, or kernels that fuse
-    multiply-adds, differs on most of them, and numpy then solves every stack itself."""
+    """Whether the faces' systems may be solved by :func:`allanflow._fit_kernels.solve_faces`: its solver
+    gives numpy's bits on a fixed battery of systems of every size (well and badly conditioned, symmetric
+    and not). Another LAPACK, or kernels that fuse multiply-adds, differs on most of them, and numpy then
+    solves every stack itself. (The per-matrix call of LAPACK was a quarter of the fit's time.)"""
     from allanflow import _fit_kernels
 
     rng = np.random.default_rng(20261213)

@@ -8,6 +8,7 @@ K (m/s^2/sqrt(s)) random-walk rate, K^2 tau/3; R (m/s^3) rate ramp, R^2 tau^2/2.
 
 from __future__ import annotations
 
+import functools
 import gzip
 import math
 from dataclasses import dataclass, field
@@ -42,12 +43,22 @@ def flicker_noise(n: int, rate_hz: float, b: float, rng: np.random.Generator) ->
     if b == 0 or n < 2:
         return np.zeros(n)
     n_fft = scipy.fft.next_fast_len(n, real=True)  # a smooth length: a prime n would make the FFT slow
+    amplitude = _flicker_amplitude(n_fft, rate_hz, b)
+    size = amplitude.size
+    spectrum = amplitude * (rng.standard_normal(size) + 1j * rng.standard_normal(size)) / math.sqrt(2)
+    return scipy.fft.irfft(spectrum, n_fft)[:n]
+
+
+@functools.lru_cache(maxsize=8)
+def _flicker_amplitude(n_fft: int, rate_hz: float, b: float) -> np.ndarray:
+    """The spectral amplitude of :func:`flicker_noise` (read-only): the same for every draw of one record
+    shape, so the fit's bootstrap computes it once, not once per draw."""
     f = np.fft.rfftfreq(n_fft, d=1.0 / rate_hz)
     psd = np.zeros_like(f)
     psd[1:] = b * b / (math.pi * f[1:])  # one-sided; IEEE 952 states B^2/(2 pi f) two-sided
     amplitude = np.sqrt(psd * n_fft * rate_hz / 2.0)
-    spectrum = amplitude * (rng.standard_normal(f.size) + 1j * rng.standard_normal(f.size)) / math.sqrt(2)
-    return scipy.fft.irfft(spectrum, n_fft)[:n]
+    amplitude.flags.writeable = False
+    return amplitude
 
 
 def term_series(term: str, value: float, n: int, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
