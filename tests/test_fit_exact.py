@@ -16,6 +16,7 @@ from allanflow.fit import (
     _AvarOverModel,
     _faces,
     _faces_by_size,
+    _faces_solved,
     _nnls_weighted_batch,
     _Profile,
     _profile_thetas,
@@ -205,63 +206,40 @@ def test_bootstrap_of_fits_sharing_a_simulation_is_unchanged_by_a_cache(tmp_path
         assert all(same(c, f) for c, f in zip(cached, fresh))
 
 
-def small_systems(seed: int, size: int, n: int = 3000):
-    """Stacks of systems (n, size, size), (n, size, 1): the faces' normal equations of bootstrap problems,
-    Gram matrices of columns scaled over 16 decades, and general matrices."""
+def face_problems(seed: int):
+    """Gram matrices and right-hand sides (B, 5, 5), (B, 5) whose faces are small systems: the bootstrap's
+    weighted problems, Gram matrices of columns scaled over 16 decades, and general matrices."""
     rng = np.random.default_rng(seed)
-    basis, _, draws, sigma = problems(seed, n_batch=n // 10)
+    basis, _, draws, sigma = problems(seed, n_batch=300)
     a, w, _ = _fit_kernels.scaled_problems(basis, draws, sigma)
-    gram = np.matmul(a.transpose(0, 2, 1), a)
-    rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
-    _, index = _faces_by_size(5)[size - 1]
-    yield _fit_kernels.face_systems(gram, rhs, index)
-    columns = rng.standard_normal((n, size + 2, size)) * 10.0 ** rng.uniform(-8, 8, (n, 1, size))
-    yield np.matmul(columns.transpose(0, 2, 1), columns), rng.standard_normal((n, size, 1))
-    yield rng.standard_normal((n, size, size)), rng.standard_normal((n, size, 1)) * 1e-3
+    yield np.matmul(a.transpose(0, 2, 1), a), np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
+    columns = rng.standard_normal((300, 8, 5)) * 10.0 ** rng.uniform(-8, 8, (300, 1, 5))
+    yield np.matmul(columns.transpose(0, 2, 1), columns), rng.standard_normal((300, 5))
+    yield rng.standard_normal((300, 5, 5)), rng.standard_normal((300, 5)) * 1e-3
 
 
-@pytest.mark.parametrize("size", [1, 2, 3, 4, 5])
-def test_small_solves_give_the_bits_of_numpys_lapack(size):
+@pytest.mark.parametrize("seed", range(4))
+def test_faces_solved_in_place_give_the_bits_of_numpys_solve_and_store_faces(seed):
     if not _small_solve_is_exact():
-        pytest.skip("this numpy's LAPACK rounds otherwise: numpy solves every stack")
-    for g, c in small_systems(size, size):
-        x, common = _fit_kernels.small_solves(g, c)
-        assert common and same(x, np.linalg.solve(g, c)[:, :, 0])
+        pytest.skip("this numpy's LAPACK rounds otherwise: numpy solves every face")
+    for gram, rhs in face_problems(seed):
+        fused, solved = _faces_solved(gram, rhs, kernel=True), _faces_solved(gram, rhs, kernel=False)
+        assert fused is not None and same(fused[0], solved[0]) and same(fused[1], solved[1])
 
 
-def test_faces_solved_in_place_as_numpy_solves_and_stores_them():
-    if not _small_solve_is_exact():
-        pytest.skip("this numpy's LAPACK rounds otherwise: numpy solves every stack")
-    for seed in range(4):
-        basis, _, draws, sigma = problems(seed)
-        a, w, _ = _fit_kernels.scaled_problems(basis, draws, sigma)
-        gram = np.matmul(a.transpose(0, 2, 1), a)
-        rhs = np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
-        fused = np.full((31, gram.shape[0]), 7.0), np.zeros((31, gram.shape[0], 5))
-        stored = np.full((31, gram.shape[0]), 7.0), np.zeros((31, gram.shape[0], 5))
-        for which, index in _faces_by_size(5):
-            assert _fit_kernels.solve_faces(gram, rhs, which, index, *fused)
-            g, c = _fit_kernels.face_systems(gram, rhs, index)
-            _fit_kernels.store_faces(c, np.linalg.solve(g, c)[:, :, 0], which, index, *stored)
-        assert same(fused[0], stored[0]) and same(fused[1], stored[1])
-
-
-def test_small_solves_leave_singular_and_non_finite_systems_to_numpy():
+def test_faces_solved_in_place_leave_singular_and_non_finite_systems_to_numpy():
     rng = np.random.default_rng(4)
-    g, c = rng.standard_normal((50, 3, 3)), rng.standard_normal((50, 3, 1))
-    singular = g.copy()
+    gram, rhs = rng.standard_normal((50, 3, 3)), rng.standard_normal((50, 3))
+    assert _faces_solved(gram, rhs, kernel=True) is not None
+    singular = gram.copy()
     singular[7, :, 2] = singular[7, :, 0]  # an exactly dependent column (numpy raises)
-    assert not _fit_kernels.small_solves(singular, c)[1]
-    gram, rhs = np.zeros((2, 3, 3)), np.ones((2, 3))
-    gram[:] = np.eye(3)
-    gram[1, 2, 2] = 0.0  # a face of the second problem singular: the size goes to numpy
-    which, index = _faces_by_size(3)[2]
-    assert not _fit_kernels.solve_faces(gram, rhs, which, index, np.zeros((7, 2)), np.zeros((7, 2, 3)))
+    assert _faces_solved(singular, rhs, kernel=True) is None
     for bad in (np.nan, np.inf, 1e-310):
-        odd = g.copy()
+        odd = gram.copy()
         odd[3] = bad * np.eye(3) if bad == 1e-310 else odd[3] * bad
-        assert not _fit_kernels.small_solves(odd, c)[1]
-    assert not _fit_kernels.small_solves(rng.standard_normal((4, 6, 6)), rng.standard_normal((4, 6, 1)))[1]
+        assert _faces_solved(odd, rhs, kernel=True) is None
+    large = rng.standard_normal((4, 6, 6))  # beyond the five columns whose LU the kernel mirrors
+    assert _faces_solved(large, rng.standard_normal((4, 6)), kernel=True) is None
 
 
 @pytest.mark.parametrize(("n", "rate_hz"), [(1, 3.0), (2, 1 / 0.257), (7, 1 / 0.257), (4096, 100.0),

@@ -108,29 +108,11 @@ def lowest_faces(value, solutions, scale):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def small_solves(g, c):  # pragma: no cover - compiled
-    """``np.linalg.solve(g, c)[:, :, 0]`` for a stack of small systems g (B, s, s), c (B, s, 1), s <= 5,
-    and whether every system went the common way (see :func:`_lu_solve`; False: solve the stack with numpy)."""
-    n_systems, s, _ = g.shape
-    out = np.empty((n_systems, s))
-    lu, b, piv = np.empty((s, s)), np.empty(s), np.empty(s, np.int64)
-    for q in range(n_systems):
-        for i in range(s):
-            b[i] = c[q, i, 0]
-            for j in range(s):
-                lu[i, j] = g[q, i, j]
-        if not _lu_solve(lu, b, piv):
-            return out, False
-        out[q] = b
-    return out, True
-
-
-@njit(cache=True)
 def solve_faces(gram, rhs, which, index, value, solutions):  # pragma: no cover - compiled
-    """``store_faces(c, small_solves(g, c)[0], which, index, value, solutions)`` for ``g, c =
-    face_systems(gram, rhs, index)``, each system built, solved and stored in turn (no stack of them);
-    False where a system is not solved the common way (the caller then solves this size with numpy, which
-    writes every entry written here again)."""
+    """``store_faces(c, np.linalg.solve(g, c)[:, :, 0], which, index, value, solutions)`` for ``g, c =
+    face_systems(gram, rhs, index)``, each system built, solved (:func:`_lu_solve`) and stored in turn, no
+    stack of them made; False where a system is not solved the common way (the caller then solves this
+    size with numpy, which writes every entry written here again)."""
     n_problems = gram.shape[0]
     size = index.shape[1]
     lu, b, piv = np.empty((size, size)), np.empty(size), np.empty(size, np.int64)

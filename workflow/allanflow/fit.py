@@ -570,21 +570,37 @@ SMALL_SOLVE_MAX = 5  # the faces' systems have at most the five terms' columns
 
 @functools.cache
 def _small_solve_is_exact() -> bool:
-    """Whether the faces' systems may be solved by :func:`allanflow._fit_kernels.solve_faces`: its solver
-    gives numpy's bits on a fixed battery of systems of every size (well and badly conditioned, symmetric
-    and not). Another LAPACK, or kernels that fuse multiply-adds, differs on most of them, and numpy then
-    solves every stack itself. (The per-matrix call of LAPACK was a quarter of the fit's time.)"""
+    """Whether the faces' systems may be solved by :func:`allanflow._fit_kernels.solve_faces`: it gives
+    the bits of numpy's solve on a fixed battery of problems (every face of Gram matrices of columns
+    scaled over 7 decades, and of general matrices). Another LAPACK, or kernels that fuse multiply-adds,
+    differ on most of them, and numpy then solves every face itself. (The per-matrix call of LAPACK was a
+    quarter of the fit's time.)"""
+    rng = np.random.default_rng(20261213)
+    p, n = SMALL_SOLVE_MAX, 40  # 31 faces of each matrix: 2,480 systems of the five sizes
+    columns = rng.standard_normal((n, p + 3, p)) * np.exp(rng.uniform(-8.0, 8.0, (n, 1, p)))
+    for gram in (np.matmul(columns.transpose(0, 2, 1), columns), rng.standard_normal((n, p, p))):
+        rhs = rng.standard_normal((n, p))
+        fused, solved = _faces_solved(gram, rhs, kernel=True), _faces_solved(gram, rhs, kernel=False)
+        if fused is None or any(a.tobytes() != b.tobytes() for a, b in zip(fused, solved)):
+            return False
+    return True
+
+
+def _faces_solved(gram: np.ndarray, rhs: np.ndarray, kernel: bool) -> tuple[np.ndarray, np.ndarray] | None:
+    """Every face's values and solutions (as :func:`_solve_faces`) by solve_faces (None where it declines)
+    or by numpy's solve."""
     from allanflow import _fit_kernels
 
-    rng = np.random.default_rng(20261213)
-    for size in range(1, SMALL_SOLVE_MAX + 1):
-        a = rng.standard_normal((400, size + 3, size)) * np.exp(rng.uniform(-8.0, 8.0, (400, 1, size)))
-        for g in (np.matmul(a.transpose(0, 2, 1), a), rng.standard_normal((400, size, size))):
-            c = rng.standard_normal((400, size, 1))
-            x, common = _fit_kernels.small_solves(g, c)
-            if not common or x.tobytes() != np.linalg.solve(g, c)[:, :, 0].tobytes():
-                return False
-    return True
+    n_batch, p = rhs.shape
+    value, solutions = np.zeros((2**p - 1, n_batch)), np.zeros((2**p - 1, n_batch, p))
+    for which, index in _faces_by_size(p):
+        if kernel:
+            if not _fit_kernels.solve_faces(gram, rhs, which, index, value, solutions):
+                return None
+            continue
+        g, c = _fit_kernels.face_systems(gram, rhs, index)
+        _fit_kernels.store_faces(c, np.linalg.solve(g, c)[:, :, 0], which, index, value, solutions)
+    return value, solutions
 
 
 def _solve_face(g: np.ndarray, c: np.ndarray) -> np.ndarray:
