@@ -16,10 +16,14 @@ from allanflow.fit import (
     _AvarOverModel,
     _faces,
     _faces_by_size,
+    _faces_solved,
     _nnls_weighted_batch,
     _Profile,
     _profile_thetas,
     _rows_wrss,
+    _small_solve_is_exact,
+    _unit_phases,
+    _unit_phases_by_term,
     bootstrap_ratios,
     design,
     nnls_solution,
@@ -200,3 +204,73 @@ def test_bootstrap_of_fits_sharing_a_simulation_is_unchanged_by_a_cache(tmp_path
     for _ in range(3):
         cached = bootstrap_ratios(fits, 12, seed=3, cache_dir=str(tmp_path))
         assert all(same(c, f) for c, f in zip(cached, fresh))
+
+
+def face_problems(seed: int):
+    """Gram matrices and right-hand sides (B, 5, 5), (B, 5) whose faces are small systems: the bootstrap's
+    weighted problems, Gram matrices of columns scaled over 16 decades, and general matrices."""
+    rng = np.random.default_rng(seed)
+    basis, _, draws, sigma = problems(seed, n_batch=300)
+    a, w, _ = _fit_kernels.scaled_problems(basis, draws, sigma)
+    yield np.matmul(a.transpose(0, 2, 1), a), np.matmul(a.transpose(0, 2, 1), w[:, :, None])[:, :, 0]
+    columns = rng.standard_normal((300, 8, 5)) * 10.0 ** rng.uniform(-8, 8, (300, 1, 5))
+    yield np.matmul(columns.transpose(0, 2, 1), columns), rng.standard_normal((300, 5))
+    yield rng.standard_normal((300, 5, 5)), rng.standard_normal((300, 5)) * 1e-3
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_faces_solved_in_place_give_the_bits_of_numpys_solve_and_store_faces(seed):
+    if not _small_solve_is_exact():
+        pytest.skip("this numpy's LAPACK rounds otherwise: numpy solves every face")
+    for gram, rhs in face_problems(seed):
+        fused, solved = _faces_solved(gram, rhs, kernel=True), _faces_solved(gram, rhs, kernel=False)
+        assert fused is not None and same(fused[0], solved[0]) and same(fused[1], solved[1])
+
+
+def test_faces_solved_in_place_leave_singular_and_non_finite_systems_to_numpy():
+    rng = np.random.default_rng(4)
+    gram, rhs = rng.standard_normal((50, 3, 3)), rng.standard_normal((50, 3))
+    assert _faces_solved(gram, rhs, kernel=True) is not None
+    singular = gram.copy()
+    singular[7, :, 2] = singular[7, :, 0]  # an exactly dependent column (numpy raises)
+    assert _faces_solved(singular, rhs, kernel=True) is None
+    for bad in (np.nan, np.inf, 1e-310):
+        odd = gram.copy()
+        odd[3] = bad * np.eye(3) if bad == 1e-310 else odd[3] * bad
+        assert _faces_solved(odd, rhs, kernel=True) is None
+    large = rng.standard_normal((4, 6, 6))  # beyond the five columns whose LU the kernel mirrors
+    assert _faces_solved(large, rng.standard_normal((4, 6)), kernel=True) is None
+
+
+@pytest.mark.parametrize(("n", "rate_hz"), [(1, 3.0), (2, 1 / 0.257), (7, 1 / 0.257), (4096, 100.0),
+                                              (32_727, 100 / 22), (32_768, 100 / 22), (32_769, 7.3)])  # fmt: skip
+def test_unit_phases_kernel_gives_the_bits_of_term_series_and_rate_to_phase(n, rate_hz):
+    for seed in range(3):
+        fast, slow = np.random.default_rng(seed), np.random.default_rng(seed)
+        assert same(_unit_phases(rate_hz, n, fast), _unit_phases_by_term(rate_hz, n, slow))
+        assert same(fast.standard_normal(4), slow.standard_normal(4))  # the stream left where it was
+
+
+def flicker_reference(n, rate_hz, b, rng):
+    """flicker_noise as it was, its amplitude computed on every call."""
+    import math
+
+    import scipy.fft
+
+    n_fft = scipy.fft.next_fast_len(n, real=True)
+    f = np.fft.rfftfreq(n_fft, d=1.0 / rate_hz)
+    psd = np.zeros_like(f)
+    psd[1:] = b * b / (math.pi * f[1:])
+    amplitude = np.sqrt(psd * n_fft * rate_hz / 2.0)
+    spectrum = amplitude * (rng.standard_normal(f.size) + 1j * rng.standard_normal(f.size)) / math.sqrt(2)
+    return scipy.fft.irfft(spectrum, n_fft)[:n]
+
+
+@pytest.mark.parametrize(("n", "rate_hz", "b"), [(2, 3.0, 1.0), (4097, 100.0, 1.0), (32_727, 100 / 22, 2.5e-4),
+                                                 (1013, 1 / 0.257, 1.0)])  # fmt: skip
+def test_flicker_amplitude_made_once_gives_the_bits_of_the_per_draw_code(n, rate_hz, b):
+    from allanflow.simulate import flicker_noise
+
+    fast, slow = np.random.default_rng(n), np.random.default_rng(n)
+    for _ in range(3):  # the first call computes the amplitude, the next ones reuse it
+        assert same(flicker_noise(n, rate_hz, b, fast), flicker_reference(n, rate_hz, b, slow))

@@ -211,15 +211,15 @@ def bootstrap_ratios(fits: list[PointFit], n_boot: int, seed: int, cache_dir: st
     out = [np.empty((n_boot, tau.size)) for _ in fits]
     grids = [(_AvarOverModel(tau[usable], f.theta, sim_rate, n_sim + 1), _AvarOverModel(tau[short], f.theta, rate_hz, piece + 1))
              for f in fits]  # fmt: skip
+    coefficients = [np.sqrt(f.theta) if np.any(f.theta > 0) else None for f in fits]  # None: nothing to simulate
     for b, (record, short_record) in enumerate(unit_records(plan, n_boot, sim_seed, seed, cache_dir)):
-        for f, chi_rng, ratios, (grid, short_grid) in zip(fits, chi_rngs, out, grids):
+        for f, chi_rng, ratios, (grid, short_grid), c in zip(fits, chi_rngs, out, grids, coefficients):
             ratios[b] = chi_rng.chisquare(f.edf) / f.edf
-            if record is None or not np.any(f.theta > 0):
+            if record is None or c is None:
                 continue
-            coefficients = np.sqrt(f.theta)
-            ratios[b, usable] = grid(coefficients @ record)
+            ratios[b, usable] = grid(c @ record)
             if short_record is not None:
-                ratio = short_grid(coefficients @ short_record)
+                ratio = short_grid(c @ short_record)
                 ratios[b, short] = 1.0 + (ratio - 1.0) * math.sqrt(piece / n_samples)
     return out
 
@@ -274,7 +274,7 @@ def _draw_code_version() -> dict:
     import scipy
 
     source = hashlib.sha256()
-    for module in ("fit", "simulate", "allan", "_kernels", "domain", "simcache"):  # found, not imported
+    for module in ("fit", "simulate", "allan", "_kernels", "_fit_kernels", "domain", "simcache"):  # found, not imported
         with open(importlib.util.find_spec(f"allanflow.{module}").origin, "rb") as fh:
             source.update(fh.read())
     return {"source": source.hexdigest(), "python": sys.version, "numpy": np.__version__, "scipy": scipy.__version__,
@@ -286,6 +286,24 @@ def _draw_code_version() -> dict:
 
 def _unit_phases(rate_hz: float, n: int, rng: np.random.Generator) -> np.ndarray:
     """Mean-free phases (5, n + 1) of one simulated record of each term at unit coefficient."""
+    from allanflow._kernels import BLOCK_POINTS
+    from allanflow.simulate import flicker_noise
+
+    if not 1 <= n <= BLOCK_POINTS:
+        return _unit_phases_by_term(rate_hz, n, rng)
+    # the draws of term_series(term, 1.0, ...) in the order of TERMS (R draws none), then their phases
+    z_q, z_n = rng.standard_normal(n + 1), rng.standard_normal(n)
+    y_b = flicker_noise(n, rate_hz, 1.0, rng)
+    z_k = rng.standard_normal(n)
+    from allanflow import _fit_kernels
+
+    out = np.empty((len(TERMS), n + 1))
+    _fit_kernels.unit_phases(z_q, z_n, y_b, z_k, rate_hz, 1.0 / rate_hz, out)
+    return out
+
+
+def _unit_phases_by_term(rate_hz: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """:func:`_unit_phases` term by term (any n; the code the kernel stands for)."""
     from allanflow.allan import rate_to_phase
     from allanflow.simulate import term_series
 
@@ -524,6 +542,9 @@ def _solve_faces(gram: np.ndarray, rhs: np.ndarray, faces: tuple[list[int], ...]
     solutions = np.zeros((len(faces), n_batch, p))
     value = np.empty((len(faces), n_batch))
     for which, index in _faces_by_size(p):
+        small = index.shape[1] <= SMALL_SOLVE_MAX and _small_solve_is_exact()
+        if small and _fit_kernels.solve_faces(gram, rhs, which, index, value, solutions):
+            continue
         g, c = _fit_kernels.face_systems(gram, rhs, index)
         try:
             x = np.linalg.solve(g, c)[:, :, 0]
@@ -542,6 +563,44 @@ def _faces_by_size(p: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
         which = [k for k, face in enumerate(faces) if len(face) == size]
         groups.append((np.array(which), np.array([faces[k] for k in which])))
     return tuple(groups)
+
+
+SMALL_SOLVE_MAX = 5  # the faces' systems have at most the five terms' columns
+
+
+@functools.cache
+def _small_solve_is_exact() -> bool:
+    """Whether the faces' systems may be solved by :func:`allanflow._fit_kernels.solve_faces`: it gives
+    the bits of numpy's solve on a fixed battery of problems (every face of Gram matrices of columns
+    scaled over 7 decades, and of general matrices). Another LAPACK, or kernels that fuse multiply-adds,
+    differ on most of them, and numpy then solves every face itself. (The per-matrix call of LAPACK was a
+    quarter of the fit's time.)"""
+    rng = np.random.default_rng(20261213)
+    p, n = SMALL_SOLVE_MAX, 40  # 31 faces of each matrix: 2,480 systems of the five sizes
+    columns = rng.standard_normal((n, p + 3, p)) * np.exp(rng.uniform(-8.0, 8.0, (n, 1, p)))
+    for gram in (np.matmul(columns.transpose(0, 2, 1), columns), rng.standard_normal((n, p, p))):
+        rhs = rng.standard_normal((n, p))
+        fused, solved = _faces_solved(gram, rhs, kernel=True), _faces_solved(gram, rhs, kernel=False)
+        if fused is None or any(a.tobytes() != b.tobytes() for a, b in zip(fused, solved)):
+            return False
+    return True
+
+
+def _faces_solved(gram: np.ndarray, rhs: np.ndarray, kernel: bool) -> tuple[np.ndarray, np.ndarray] | None:
+    """Every face's values and solutions (as :func:`_solve_faces`) by solve_faces (None where it declines)
+    or by numpy's solve."""
+    from allanflow import _fit_kernels
+
+    n_batch, p = rhs.shape
+    value, solutions = np.zeros((2**p - 1, n_batch)), np.zeros((2**p - 1, n_batch, p))
+    for which, index in _faces_by_size(p):
+        if kernel:
+            if not _fit_kernels.solve_faces(gram, rhs, which, index, value, solutions):
+                return None
+            continue
+        g, c = _fit_kernels.face_systems(gram, rhs, index)
+        _fit_kernels.store_faces(c, np.linalg.solve(g, c)[:, :, 0], which, index, value, solutions)
+    return value, solutions
 
 
 def _solve_face(g: np.ndarray, c: np.ndarray) -> np.ndarray:
