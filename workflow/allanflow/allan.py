@@ -294,7 +294,7 @@ def empty_result() -> pl.DataFrame:
 def axis_table(trimmed, rate_hz: float, taus: TauSpec, kind: str = "overlapping") -> pl.DataFrame:
     """allan.parquet rows for every sensor axis of a trimmed session (contract column names).
 
-    ``trimmed``: a DataFrame or an :class:`allanflow.io.ColumnTable` (read axis by axis).
+    ``trimmed``: a DataFrame or a table of :func:`allanflow.io.stage_table` (read axis by axis).
     """
     from allanflow import AXES
 
@@ -329,14 +329,14 @@ def run(trimmed_path: str, qc_path: str, settings: dict, out: str, threads: int 
     import numba
 
     from allanflow.contracts import QC, AllanMeta
-    from allanflow.io import ColumnTable, write_table
+    from allanflow.io import stage_table, write_table
     from allanflow.schemas import AllanTable, Trimmed, violations
 
     kinds = list(settings["kinds"])
     if len(kinds_out) != len(kinds):
         raise ValueError(f"allan: {len(kinds)} extra kinds in the settings but {len(kinds_out)} output paths")
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    trimmed = ColumnTable(trimmed_path)  # one axis in memory at a time
+    trimmed = stage_table(trimmed_path)  # a long record one axis in memory at a time
     qc = QC.read(qc_path)
     known = {"taus": settings["taus"], "confidence": 0.683}
     session = settings["session"]

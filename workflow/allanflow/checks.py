@@ -16,7 +16,7 @@ import numpy as np
 
 from allanflow.domain import ACCEL_AXES, AXES, worst  # noqa: F401 - worst: the trim's verdict too
 from allanflow.errors import InputError
-from allanflow.timing import ROBUST_POINTS, robust_subsample
+from allanflow.timing import ROBUST_POINTS, median, robust_subsample
 from allanflow.units import STANDARD_GRAVITY
 
 MIN_MOTION_WINDOWS = 5  # fewer one-minute windows than this: no motion check
@@ -246,8 +246,8 @@ def lag1_of_differences(y: np.ndarray) -> float:
 def _winsorized(z: np.ndarray, sigmas: float = 5.0) -> np.ndarray:
     """z clipped at ``sigmas`` robust sigmas from its median: a reorientation's step or a spike would
     otherwise dominate the power of the differences and pull their autocorrelation towards 0."""
-    centre = float(np.median(z))
-    spread = 1.4826 * float(np.median(np.abs(z - centre)))
+    centre = median(z)
+    spread = 1.4826 * median(np.abs(z - centre))
     return np.clip(z, centre - sigmas * spread, centre + sigmas * spread) if spread > 0 else z
 
 
@@ -362,7 +362,7 @@ def spike_check(axis: str, y: np.ndarray, t: np.ndarray, policy: Policy) -> dict
     resid = local_median(y)
     np.subtract(y, resid, out=resid)
     sample = robust_subsample(resid)
-    mad = 1.4826 * float(np.median(np.abs(sample - np.median(sample))))
+    mad = 1.4826 * median(np.abs(sample - median(sample)))
     if mad == 0:
         return check(f"spikes:{axis}", "pass", 0, "no spread around the local median (quantized flat signal)")
     bound = policy.spike_mads * mad
@@ -435,7 +435,7 @@ def temperature_check(temp: np.ndarray) -> dict:
 def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
     """All checks of one ingested session: ``{status, checks, segments, nominal_dt_s}``.
 
-    ``samples``: a DataFrame or an :class:`allanflow.io.ColumnTable` (read column by column).
+    ``samples``: a DataFrame or a table of :func:`allanflow.io.stage_table` (read column by column).
     """
     out: list[dict] = []
     if meta.get("status") == "fail":
@@ -512,9 +512,9 @@ def run_checks(samples, meta: dict, sensor: dict, policy: Policy) -> dict:
 def run(samples_path: str, settings: dict, out: str) -> dict:
     """The checks stage: samples.parquet -> checks.json (:class:`allanflow.contracts.Checks`)."""
     from allanflow.contracts import Checks
-    from allanflow.io import ColumnTable
+    from allanflow.io import stage_table
 
-    samples = ColumnTable(samples_path)  # one column at a time: a long record does not fit whole
+    samples = stage_table(samples_path)  # a long record one column at a time: it does not fit whole
     meta = samples.meta
     result = run_checks(samples, meta, settings["sensor"], Policy.from_config(settings["qc"]))
     ingest = {k: v for k, v in meta.items() if k not in ("header",)}

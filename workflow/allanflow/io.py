@@ -22,6 +22,7 @@ from allanflow.contracts import read_json, write_json  # noqa: F401 - the stages
 META_KEY = b"allanflow"
 ROW_GROUP_ROWS = 1_000_000
 GROUPS_PER_READ = 8  # row groups decoded together when a column is read into one array
+BATCH_ROWS = 4 * ROW_GROUP_ROWS  # rows per frame of ColumnTable.batches (a schema check holds one)
 PARQUET_OPTIONS = {"compression": "zstd", "compression_level": 1}  # as small as level 3 here, faster
 
 
@@ -159,7 +160,40 @@ class ColumnTable:
         """Rows [offset, offset + length) of every column (only the row groups they lie in are read)."""
         return pl.scan_parquet(self.path).slice(offset, length).collect()
 
-    def batches(self, rows: int = 4 * ROW_GROUP_ROWS):
+    def batches(self, rows: int = BATCH_ROWS):
         """The whole table as DataFrames of about ``rows`` rows, in order."""
         for batch in self.file.iter_batches(batch_size=rows):
             yield pl.from_arrow(batch)
+
+
+class HeldTable:
+    """A :class:`ColumnTable` read once and held: the same ``columns``, ``height``, ``meta``,
+    ``table[name]``, ``rows()`` and ``batches()`` (the very frames ``ColumnTable.batches`` gives, so a
+    schema check sees what it would see there), each from that one read instead of a read per column
+    or row range. For a record of at most BATCH_ROWS rows, which the schema check holds whole anyway."""
+
+    def __init__(self, table: ColumnTable) -> None:
+        self.path, self.columns, self.height, self.meta = table.path, table.columns, table.height, table.meta
+        self._batches = list(table.batches())
+        if len(self._batches) == 1:
+            self.frame = self._batches[0]
+        elif self._batches:
+            self.frame = pl.concat(self._batches)
+        else:
+            self.frame = pl.from_arrow(table.file.schema_arrow.empty_table())
+
+    def __getitem__(self, name: str) -> pl.Series:
+        return self.frame[name]
+
+    def rows(self, offset: int, length: int) -> pl.DataFrame:
+        return self.frame.slice(offset, length)
+
+    def batches(self):
+        yield from self._batches
+
+
+def stage_table(path: str | Path) -> ColumnTable | HeldTable:
+    """The Parquet table a stage reads: held whole when it has at most BATCH_ROWS rows (its schema check
+    holds that much at once anyway), else read a column at a time (:class:`ColumnTable`)."""
+    table = ColumnTable(path)
+    return table if table.height > BATCH_ROWS else HeldTable(table)

@@ -207,7 +207,7 @@ class Kept:
 def plan_trim(samples, checks: dict, warmup, max_warmup_share: float) -> tuple[Kept, dict]:
     """Longest segment, short gaps filled, warm-up cut: what to keep, and what was done.
 
-    ``samples``: a DataFrame or an :class:`allanflow.io.ColumnTable` (read one column at a time);
+    ``samples``: a DataFrame or a table of :func:`allanflow.io.stage_table` (read one column at a time);
     ``warmup``: seconds (number) or ``"auto"``. Kept times start at 0 again.
     """
     from allanflow.static import stretches
@@ -309,9 +309,9 @@ def run(samples_path: str, checks_path: str, settings: dict, trimmed_out: str, q
     """
     from allanflow.checks import check, worst
     from allanflow.contracts import QC, Check, Checks, TrimInfo, TrimmedMeta, read_json
-    from allanflow.io import ColumnTable, TableWriter
+    from allanflow.io import TableWriter, stage_table
 
-    samples = ColumnTable(samples_path)
+    samples = stage_table(samples_path)
     raw_checks = read_json(checks_path)  # the plan reads segments and windows as plain data
     checks = Checks.from_json(raw_checks)
     qc_settings = settings["qc"]
