@@ -97,10 +97,13 @@ def _run_stages(raw: str, out, warmup) -> dict[str, str]:
 
 
 def _without_fast_paths(monkeypatch) -> None:
-    """The code the fast paths replace: every table read a column at a time, np.median."""
+    """The code the fast paths replace: every table read a column at a time, np.median, curve_fit."""
+    from allanflow import trim
+
     monkeypatch.setattr(io, "BATCH_ROWS", -1)
     for module in (checks, timing):
         monkeypatch.setattr(module, "median", lambda values: float(np.median(values)))
+    monkeypatch.setattr(trim, "fit_settling", _curve_fit_settling)
 
 
 @pytest.mark.parametrize(("warmup", "gaps"), [(120, False), ("auto", True)])
@@ -116,3 +119,77 @@ def test_stage_files_are_the_bytes_of_the_replaced_code(tmp_path, monkeypatch, w
         _without_fast_paths(patched)
         replaced = _run_stages(raw, tmp_path / "replaced", warmup)
     assert len(fast) == 8 and fast == replaced
+
+
+def _curve_fit_settling(centres, means, p0, tau_min, tau_max):
+    """What trim.settle_time called before fit_settling."""
+    from allanflow.trim import _settling
+    from scipy.optimize import OptimizeWarning, curve_fit
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OptimizeWarning)
+        bounds = ([-np.inf, -np.inf, -np.inf, tau_min], [np.inf, np.inf, np.inf, tau_max])
+        return curve_fit(_settling, centres, means, p0=p0, bounds=bounds, maxfev=5000)[0]
+
+
+def _outcome(fit, *args) -> bytes | str:
+    try:
+        return fit(*args).tobytes()
+    except (RuntimeError, ValueError) as err:
+        return type(err).__name__
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    n=st.integers(12, 200),
+    amplitude=st.floats(-1.0, 1.0),
+    tau_share=st.floats(0.001, 2.0),
+    noise=st.floats(0.0, 0.5),
+    trend=st.floats(-1e-3, 1e-3),
+    start=st.sampled_from([30.0, 10.0, 4.0, 0.5]),
+    seed=st.integers(0, 2**16),
+    bad=st.sampled_from([None, np.nan, np.inf]),
+)
+def test_settling_fit_is_curve_fits_bit_for_bit(n, amplitude, tau_share, noise, trend, start, seed, bad):
+    """Settlings, no settling, noise only, starts outside the bounds (a ValueError), non-finite block
+    means (a ValueError): the parameters' bits, or the same exception."""
+    from allanflow.trim import fit_settling
+
+    rng = np.random.default_rng(seed)
+    block_s = 60.0
+    centres = (np.arange(n) + 0.5) * block_s
+    duration = float(n * block_s)
+    means = 0.3 + trend * centres + amplitude * np.exp(-centres / (tau_share * duration)) + noise * rng.normal(size=n)
+    if bad is not None:
+        means[rng.integers(n)] = bad
+    line = np.polyfit(centres, np.nan_to_num(means), 1)
+    p0 = (line[1], line[0], float(means[0] - np.polyval(line, centres[0])), duration / start)
+    args = (centres, means, p0, block_s / 2, duration)
+    assert _outcome(fit_settling, *args) == _outcome(_curve_fit_settling, *args)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    x=st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=4),
+    below=st.lists(st.sampled_from([np.inf, 0.0, 1e-12, 1e-9, 1e-6, 10.0]), min_size=4, max_size=4),
+    above=st.lists(st.sampled_from([np.inf, 0.0, 1e-12, 1e-9, 1e-6, 10.0]), min_size=4, max_size=4),
+)
+def test_forward_difference_jacobian_is_scipys_approx_derivative(x, below, above):
+    """Steps flipped at a near bound, shortened where neither direction fits, unbounded: the same bits
+    and memory layout as scipy's own 2-point Jacobian."""
+    from allanflow.trim import forward_difference_jacobian
+    from scipy.optimize._numdiff import approx_derivative
+
+    x0 = np.array(x)
+    lower, upper = x0 - np.array(below[: x0.size]), x0 + np.array(above[: x0.size])
+    if np.any(lower >= upper):
+        return
+    grid = np.linspace(0.0, 3.0, 17)
+
+    def fun(p):
+        return np.sin(grid * p.sum()) + grid**2 * p[0] - np.exp(-grid * p[-1] * 1e-3)
+
+    f0 = fun(x0)
+    ours = forward_difference_jacobian(fun, x0, f0, lower, upper)
+    theirs = approx_derivative(fun, x0, method="2-point", f0=f0, bounds=(lower, upper))
+    assert ours.tobytes(order="A") == theirs.tobytes(order="A") and ours.strides == theirs.strides

@@ -12,12 +12,10 @@ of a random walk is not read as a warm-up. The cut is the latest over the axes, 
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import polars as pl
-from scipy.optimize import OptimizeWarning, curve_fit
 
 from allanflow.checks import white_sigma
 from allanflow.domain import AXES
@@ -105,6 +103,71 @@ def _settling(t: np.ndarray, c: float, d: float, a: float, tau: float) -> np.nda
     return c + d * t + a * np.exp(-t / tau)
 
 
+MAX_FIT_EVALUATIONS = 5000
+# the relative step of a 2-point finite difference in scipy's approx_derivative (sqrt of float64's eps)
+FD_STEP = np.finfo(np.float64).eps ** 0.5
+
+
+def fit_settling(centres: np.ndarray, means: np.ndarray, p0: tuple, tau_min: float, tau_max: float) -> np.ndarray:
+    """The parameters (c, d, a, tau) of :func:`_settling` fitted to block means, tau within [tau_min,
+    tau_max] s: ``curve_fit(_settling, centres, means, p0, bounds, maxfev=5000)[0]`` bit for bit, in
+    about half its time. The same least_squares run (trust-region reflective), given the Jacobian that
+    curve_fit has it estimate, computed here without the layers of wrappers around each of its four
+    evaluations; the covariance curve_fit adds is not computed (nothing reads it). Raises ValueError
+    (non-finite data, a start outside the bounds) and RuntimeError (no convergence) as curve_fit does.
+    """
+    from scipy.optimize import least_squares
+
+    x = np.asarray_chkfinite(centres, float)
+    y = np.asarray_chkfinite(means, float)
+    if y.size == 0:
+        raise ValueError("`ydata` must not be empty!")
+    lower = np.array([-np.inf, -np.inf, -np.inf, tau_min])
+    upper = np.array([np.inf, np.inf, np.inf, tau_max])
+
+    last: list = [None, None]  # the latest parameters and residuals: least_squares asks for both at a point
+
+    def residuals(params: np.ndarray) -> np.ndarray:
+        last[:] = np.copy(params), _settling(x, *params) - y
+        return last[1]
+
+    def jacobian(params: np.ndarray) -> np.ndarray:
+        f0 = last[1] if np.array_equal(params, last[0]) else residuals(params)
+        return forward_difference_jacobian(residuals, params, f0, lower, upper)
+
+    result = least_squares(residuals, p0, jac=jacobian, bounds=(lower, upper), method="trf",
+                           max_nfev=MAX_FIT_EVALUATIONS)  # fmt: skip
+    if not result.success:
+        raise RuntimeError("Optimal parameters not found: " + result.message)
+    return result.x
+
+
+def forward_difference_jacobian(
+    fun, x0: np.ndarray, f0: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray:
+    """scipy's ``approx_derivative(fun, x0, method="2-point", f0=f0, bounds=(lower, upper))``, the same
+    numbers in the same memory layout: a forward step of FD_STEP * max(1, |x|) per parameter (backward
+    where a bound is nearer, shortened to the bound where neither direction fits)."""
+    x0 = np.asarray(x0, dtype=float)
+    sign = (x0 >= 0).astype(float) * 2 - 1
+    h = FD_STEP * sign * np.maximum(1.0, np.abs(x0))
+    if not np.all((lower == -np.inf) & (upper == np.inf)):
+        below, above = x0 - lower, upper - x0
+        stepped = x0 + h
+        fitting = np.abs(h) <= np.maximum(below, above)
+        h[((stepped < lower) | (stepped > upper)) & fitting] *= -1
+        forward = (above >= below) & ~fitting
+        h[forward] = above[forward]
+        backward = (above < below) & ~fitting
+        h[backward] = -below[backward]
+    jacobian_t = np.empty((x0.size, f0.size))
+    for i in range(x0.size):
+        x1 = np.copy(x0)
+        x1[i] = x0[i] + h[i]
+        jacobian_t[i] = (fun(x1) - f0) / ((x0[i] + h[i]) - x0[i])
+    return jacobian_t.T
+
+
 def settle_time(t: np.ndarray, y: np.ndarray, block_s: float) -> dict:
     """Fit the exponential settling to the block means of one channel; see module docstring.
 
@@ -127,12 +190,7 @@ def settle_time(t: np.ndarray, y: np.ndarray, block_s: float) -> dict:
     for tau0 in (duration / 30, duration / 10, duration / 4):
         a0 = float(means[0] - np.polyval(line, centres[0]))
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", OptimizeWarning)
-                params, _ = curve_fit(
-                    _settling, centres, means, p0=(line[1], line[0], a0, tau0),
-                    bounds=([-np.inf, -np.inf, -np.inf, block_s / 2], [np.inf, np.inf, np.inf, duration]), maxfev=5000,
-                )  # fmt: skip
+            params = fit_settling(centres, means, (line[1], line[0], a0, tau0), block_s / 2, duration)
         except (RuntimeError, ValueError):
             continue
         rss = float(np.sum((means - _settling(centres, *params)) ** 2))
