@@ -56,3 +56,19 @@ def ratio_line(label: str, ours: Timing, baseline: Timing, baseline_name: str) -
         f"{label}: {baseline.median / ours.median:.2f}x {baseline_name} by median"
         f" ({baseline.best / ours.best:.2f}x by best)"
     )
+
+
+def child_cpu(run: Callable[[], int | None], what: str) -> float:
+    """CPU seconds (user + system) of ``run()`` in a child forked from this process (a warm worker's
+    copy); ``run`` returns the exit status. A failing child stops the benchmark, naming ``what``."""
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            code = run() or 0
+        finally:
+            os._exit(code)
+    _, status, usage = os.wait4(pid, 0)
+    if status != 0:
+        raise SystemExit(f"{what} failed (status {status})")
+    return usage.ru_utime + usage.ru_stime
