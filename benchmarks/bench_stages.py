@@ -28,23 +28,52 @@ from harness import Timing, child_cpu, interleaved, machine_line, ratio_line  # 
 STAGES = ("ingest", "checks", "trim", "allan", "export")
 
 
-def replaced_code() -> None:
-    """Switch the fast paths off in this (child) process: what the stages ran before them."""
+def curve_fit_settling(centres, means, p0, tau_min: float, tau_max: float):
+    """What trim.settle_time called before trim.fit_settling."""
+    import warnings
+
     import numpy as np
-    from allanflow import checks, io, timing, trim
+    from allanflow.trim import _settling
     from scipy.optimize import OptimizeWarning, curve_fit
 
-    def curve_fit_settling(centres, means, p0, tau_min, tau_max):
-        import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OptimizeWarning)
+        bounds = ([-np.inf, -np.inf, -np.inf, tau_min], [np.inf, np.inf, np.inf, tau_max])
+        return curve_fit(_settling, centres, means, p0=p0, bounds=bounds, maxfev=5000)[0]
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", OptimizeWarning)
-            bounds = ([-np.inf, -np.inf, -np.inf, tau_min], [np.inf, np.inf, np.inf, tau_max])
-            return curve_fit(trim._settling, centres, means, p0=p0, bounds=bounds, maxfev=5000)[0]
 
-    io.BATCH_ROWS = -1  # every table read a column at a time
-    checks.median = timing.median = lambda values: float(np.median(values))
-    trim.fit_settling = curve_fit_settling
+def longest_run_by_changes(values) -> tuple[int, int]:
+    """checks.longest_run before it followed the repeats instead of the changes."""
+    import numpy as np
+    from allanflow.checks import STAT_CHUNK
+
+    n = values.size
+    if n == 0:
+        return 0, 0
+    best, best_start, open_start = 1, 0, 0
+    for lo in range(1, n, STAT_CHUNK):
+        hi = min(n, lo + STAT_CHUNK)
+        changes = np.flatnonzero(values[lo:hi] != values[lo - 1 : hi - 1]) + lo
+        starts = np.concatenate(([open_start], changes))
+        lengths = np.diff(np.append(starts, hi))
+        k = int(np.argmax(lengths))
+        if lengths[k] > best:
+            best, best_start = int(lengths[k]), int(starts[k])
+        open_start = int(starts[-1])
+    return best, best_start
+
+
+def replaced() -> list[tuple[object, str, object]]:
+    """(module, name, value): what the stages ran before the fast paths, to set in their place (every
+    table read a column at a time, np.median, curve_fit, the runs followed by their changes)."""
+    import numpy as np
+    from allanflow import checks, io, timing, trim
+
+    def np_median(values) -> float:
+        return float(np.median(values))
+
+    return [(io, "BATCH_ROWS", -1), (checks, "median", np_median), (timing, "median", np_median),
+            (trim, "fit_settling", curve_fit_settling), (checks, "longest_run", longest_run_by_changes)]  # fmt: skip
 
 
 def command(project: Path, config: dict, session: str, stage: str, out: Path) -> list[str]:
@@ -72,8 +101,8 @@ def in_child(argv: list[str], baseline: bool) -> float:
     def run() -> int:
         from allanflow import cli
 
-        if baseline:
-            replaced_code()
+        for module, name, value in replaced() if baseline else ():
+            setattr(module, name, value)
         os.dup2(os.open(os.devnull, os.O_WRONLY), 2)  # the stage's log line
         return cli.main(argv, forward=False)
 

@@ -5,7 +5,9 @@ with every fast path switched off against all of them on."""
 from __future__ import annotations
 
 import hashlib
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import polars as pl
@@ -15,6 +17,9 @@ from allanflow.config import resolved, stage_settings
 from allanflow.simulate import PROFILES, simulate_session, write_mpu6050_log
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from bench_stages import curve_fit_settling, longest_run_by_changes, replaced  # noqa: E402
 
 
 def bits(value: float) -> int:
@@ -97,13 +102,9 @@ def _run_stages(raw: str, out, warmup) -> dict[str, str]:
 
 
 def _without_fast_paths(monkeypatch) -> None:
-    """The code the fast paths replace: every table read a column at a time, np.median, curve_fit."""
-    from allanflow import trim
-
-    monkeypatch.setattr(io, "BATCH_ROWS", -1)
-    for module in (checks, timing):
-        monkeypatch.setattr(module, "median", lambda values: float(np.median(values)))
-    monkeypatch.setattr(trim, "fit_settling", _curve_fit_settling)
+    """The code the fast paths replace (the benchmark's baseline)."""
+    for module, name, value in replaced():
+        monkeypatch.setattr(module, name, value)
 
 
 @pytest.mark.parametrize(("warmup", "gaps"), [(120, False), ("auto", True)])
@@ -117,19 +118,8 @@ def test_stage_files_are_the_bytes_of_the_replaced_code(tmp_path, monkeypatch, w
     fast = _run_stages(raw, tmp_path / "fast", warmup)
     with monkeypatch.context() as patched:
         _without_fast_paths(patched)
-        replaced = _run_stages(raw, tmp_path / "replaced", warmup)
-    assert len(fast) == 8 and fast == replaced
-
-
-def _curve_fit_settling(centres, means, p0, tau_min, tau_max):
-    """What trim.settle_time called before fit_settling."""
-    from allanflow.trim import _settling
-    from scipy.optimize import OptimizeWarning, curve_fit
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", OptimizeWarning)
-        bounds = ([-np.inf, -np.inf, -np.inf, tau_min], [np.inf, np.inf, np.inf, tau_max])
-        return curve_fit(_settling, centres, means, p0=p0, bounds=bounds, maxfev=5000)[0]
+        before = _run_stages(raw, tmp_path / "replaced", warmup)
+    assert len(fast) == 8 and fast == before
 
 
 def _outcome(fit, *args) -> bytes | str:
@@ -165,7 +155,7 @@ def test_settling_fit_is_curve_fits_bit_for_bit(n, amplitude, tau_share, noise, 
     line = np.polyfit(centres, np.nan_to_num(means), 1)
     p0 = (line[1], line[0], float(means[0] - np.polyval(line, centres[0])), duration / start)
     args = (centres, means, p0, block_s / 2, duration)
-    assert _outcome(fit_settling, *args) == _outcome(_curve_fit_settling, *args)
+    assert _outcome(fit_settling, *args) == _outcome(curve_fit_settling, *args)
 
 
 @settings(max_examples=200, deadline=None)
@@ -193,3 +183,20 @@ def test_forward_difference_jacobian_is_scipys_approx_derivative(x, below, above
     ours = forward_difference_jacobian(fun, x0, f0, lower, upper)
     theirs = approx_derivative(fun, x0, method="2-point", f0=f0, bounds=(lower, upper))
     assert ours.tobytes(order="A") == theirs.tobytes(order="A") and ours.strides == theirs.strides
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    values=st.lists(st.sampled_from([0.0, -0.0, 1.0, 2.0, float("nan"), float("inf")]), max_size=80),
+    chunk=st.integers(1, 12),
+)
+def test_longest_run_is_the_replaced_codes(values, chunk):
+    """Runs straddling chunk borders, ties (the first of equal runs), NaN ending runs, zeros of both signs."""
+    y = np.array(values, dtype=np.float64)
+    default, checks.STAT_CHUNK = checks.STAT_CHUNK, chunk
+    try:
+        found, replaced_found = checks.longest_run(y), longest_run_by_changes(y)
+    finally:
+        checks.STAT_CHUNK = default
+    assert found == replaced_found
+    assert checks.longest_run(y) == longest_run_by_changes(y)

@@ -158,13 +158,21 @@ def longest_run(values: np.ndarray) -> tuple[int, int]:
     best, best_start, open_start = 1, 0, 0  # open_start: where the run reaching the chunk border began
     for lo in range(1, n, STAT_CHUNK):
         hi = min(n, lo + STAT_CHUNK)
-        changes = np.flatnonzero(values[lo:hi] != values[lo - 1 : hi - 1]) + lo  # first index of each new run
-        starts = np.concatenate(([open_start], changes))
-        lengths = np.diff(np.append(starts, hi))
+        # the stretches of repeats (a value equal to the one before it), usually far fewer than the
+        # changes: each is the tail of a run that began one index before it, or at open_start
+        edges = np.flatnonzero(np.diff((values[lo:hi] == values[lo - 1 : hi - 1]).view(np.int8), prepend=0, append=0))
+        first, stop = edges[0::2], edges[1::2]
+        if first.size == 0:
+            open_start = hi - 1
+            continue
+        starts = first + (lo - 1)
+        if first[0] == 0:
+            starts[0] = open_start
+        lengths = stop + lo - starts
         k = int(np.argmax(lengths))
         if lengths[k] > best:
             best, best_start = int(lengths[k]), int(starts[k])
-        open_start = int(starts[-1])
+        open_start = int(starts[-1]) if stop[-1] == hi - lo else hi - 1
     return best, best_start
 
 
@@ -366,7 +374,7 @@ def spike_check(axis: str, y: np.ndarray, t: np.ndarray, policy: Policy) -> dict
     if mad == 0:
         return check(f"spikes:{axis}", "pass", 0, "no spread around the local median (quantized flat signal)")
     bound = policy.spike_mads * mad
-    where = np.flatnonzero((resid > bound) | (resid < -bound))
+    where = np.flatnonzero(np.abs(resid) > bound)  # bound > 0: the samples above it or below -bound
     detail = f"{where.size} samples beyond {policy.spike_mads:g} robust sigma of the local median"
     if where.size:
         detail += "; at t = " + ", ".join(f"{t[i]:.3f} s" for i in where[:5])
