@@ -374,7 +374,7 @@ def spike_check(axis: str, y: np.ndarray, t: np.ndarray, policy: Policy) -> dict
     if mad == 0:
         return check(f"spikes:{axis}", "pass", 0, "no spread around the local median (quantized flat signal)")
     bound = policy.spike_mads * mad
-    where = np.flatnonzero(np.abs(resid) > bound)  # bound > 0: the samples above it or below -bound
+    where = np.flatnonzero(np.abs(resid) > bound)  # above bound or below -bound, whatever its sign
     detail = f"{where.size} samples beyond {policy.spike_mads:g} robust sigma of the local median"
     if where.size:
         detail += "; at t = " + ", ".join(f"{t[i]:.3f} s" for i in where[:5])

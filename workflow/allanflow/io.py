@@ -193,7 +193,8 @@ class HeldTable:
 
 
 def stage_table(path: str | Path) -> ColumnTable | HeldTable:
-    """The Parquet table a stage reads: held whole when it has at most BATCH_ROWS rows (its schema check
-    holds that much at once anyway), else read a column at a time (:class:`ColumnTable`)."""
+    """The Parquet table a stage reads: held whole when it has at most BATCH_ROWS rows (a schema check
+    holds that much at once anyway: at most a few hundred MB), else read a column at a time
+    (:class:`ColumnTable`), so a day-long record never sits in memory whole."""
     table = ColumnTable(path)
     return table if table.height > BATCH_ROWS else HeldTable(table)
