@@ -1,11 +1,12 @@
-"""Figures: the lighter ticks (allanflow.ticks) draw the PNG bytes of plain matplotlib ticks."""
+"""Figures: the lighter ticks (allanflow.ticks), the texts kept for the process (allanflow.canvas) and the
+figures built ahead (plots.warm_up) draw the PNG bytes of plain matplotlib."""
 
 from __future__ import annotations
 
 import numpy as np
 import polars as pl
 import pytest
-from allanflow import plots, ticks
+from allanflow import canvas, plots, ticks
 from allanflow.fit import model_adev, term_adev
 
 AXES = ("ax", "ay", "az", "gx", "gy", "gz")
@@ -35,14 +36,21 @@ def fitted(table: pl.DataFrame) -> dict:
     return out
 
 
+def plain_matplotlib(patch) -> None:
+    """Draw with matplotlib's own ticks, canvas and renderer, and every figure new."""
+    patch.setattr(ticks, "lighten", lambda ax: None)
+    patch.setattr(canvas, "ReportCanvas", lambda fig: None)  # the Figure's own canvas: savefig's Agg
+    patch.setattr(plots, "_SPARES", {})
+
+
 @pytest.fixture
 def plain(monkeypatch):
-    """Draw a figure with matplotlib's own ticks: the bytes to match."""
+    """Draw a figure as the report does and with plain matplotlib: the bytes to match."""
 
     def draw(make):
         lighter = make()
         with monkeypatch.context() as patch:
-            patch.setattr(ticks, "lighten", lambda ax: None)
+            plain_matplotlib(patch)
             return lighter, make()
 
     return draw
@@ -140,3 +148,71 @@ def test_a_panel_whose_axes_differ_in_zorder_keeps_its_drawing_order(plain):
 
     lighter, reference = plain(figure)
     assert lighter == reference
+
+
+def session_figures(axes: tuple[str, ...], temperature: bool):
+    """A function drawing the five figures of a session report of ``axes`` (and the temperature)."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 7200.0, 2.0)
+    channels = (*axes, "temp_c") if temperature else axes
+    samples = pl.DataFrame({"t": t, **{c: rng.normal(0.0, 1e-3, t.size) for c in channels}})
+    blocks = np.arange(30.0, 3600.0, 60.0)
+    evidence = {"block_s": 60.0, "channels": {}}
+    for k, c in enumerate(channels):
+        model = {"a": 1e-3, "tau_s": 300.0 * (k + 1), "c": 0.0} if k % 2 else None
+        means = (1e-3 * np.exp(-blocks / 600.0) + rng.normal(0, 1e-5, blocks.size)).tolist()
+        evidence["channels"][c] = {
+            "block_t_s": blocks.tolist(),
+            "block_mean": means,
+            "sigma_block": 1e-5,
+            "model": model,
+        }
+    table = allan_table().filter(pl.col("axis").is_in(axes))
+    terms = {axis: value for axis, value in fitted(allan_table()).items() if axis in axes}
+    temp = np.linspace(30.0, 34.0, 12)
+    means = {"temp_c": temp.tolist(), **{a: (2e-5 * temp + rng.normal(0, 1e-5, temp.size)).tolist() for a in axes}}
+    coefficients = {a: {"value": 2e-5, "lo": 1e-5, "hi": 3e-5, "unit": "m/s^2/K"} for a in axes}
+
+    def draw() -> list[bytes]:
+        figures = [
+            plots.timeseries(samples, t, 600.0, (600.0, 7198.0), [3000.0], [(4000.0, 4100.0)]),
+            plots.warmup(evidence, 600.0, 0.0),
+            plots.adev_panels(table, terms, model_adev, term_adev, {}),
+            plots.residuals(table, terms, model_adev),
+        ]
+        return figures + ([plots.bias_vs_temperature(means, coefficients)] if temperature else [])
+
+    return draw
+
+
+@pytest.mark.parametrize("axes, temperature", [(AXES, True), (AXES[:3], False), (AXES[:3], True)])
+def test_a_report_drawn_on_the_figures_built_ahead_is_the_bytes_of_plain_matplotlib(monkeypatch, axes, temperature):
+    """After warm_up, the figures of a report of the usual shapes are all spares (none is built), and
+    they draw what new figures with matplotlib's own ticks and renderer draw."""
+    monkeypatch.setattr(plots, "_SPARES", {})
+    plots.warm_up()
+    built = []
+    new_panels = plots._new_panels
+    monkeypatch.setattr(plots, "_new_panels", lambda layout: built.append(layout) or new_panels(layout))
+    draw = session_figures(axes, temperature)
+    on_spares = draw()
+    assert built == []
+    with monkeypatch.context() as patch:
+        plain_matplotlib(patch)
+        assert draw() == on_spares
+
+
+def test_texts_kept_for_the_process_draw_the_bytes_of_matplotlibs_renderer(plain):
+    """The second drawing of a figure measures and lays out no text anew, and both are matplotlib's bytes."""
+    table = allan_table(0.6)  # labelled minor ticks: plain texts beside the mathtext ones
+    terms = fitted(table)
+    first, reference = plain(lambda: plots.adev_panels(table, terms, model_adev, term_adev, {}))
+    kept = dict(canvas.ReportRenderer._layouts), dict(canvas.ReportRenderer._measures)
+    second, _ = plain(lambda: plots.adev_panels(table, terms, model_adev, term_adev, {}))
+    assert all(kept) and (canvas.ReportRenderer._layouts, canvas.ReportRenderer._measures) == kept
+    assert first == second == reference
+
+
+def test_every_figure_parses_its_mathtext_with_one_parser():
+    first, second = canvas.ReportRenderer(10, 10, 90), canvas.ReportRenderer(20, 30, 72)
+    assert first.mathtext_parser is second.mathtext_parser

@@ -8,14 +8,15 @@ from __future__ import annotations
 
 import base64
 import io
+import itertools
 
 import matplotlib
 import numpy as np
 import polars as pl
 from matplotlib.figure import Figure  # not pyplot: no GUI state to keep, and half a second less per job
 
-from allanflow import ticks
-from allanflow.domain import TERMS, kind_of
+from allanflow import canvas, ticks
+from allanflow.domain import ACCEL_AXES, AXES, TERMS, kind_of
 
 OKABE_ITO = ["#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442", "#000000"]
 TERM_STYLE = {"Q": ":", "N": "--", "B": "-.", "K": (0, (5, 1, 1, 1)), "R": (0, (1, 3))}
@@ -41,9 +42,49 @@ matplotlib.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3
 
 
 def panels(rows: int, cols: int, width: float, height: float, **kwargs) -> tuple[Figure, np.ndarray]:
-    """A figure of width x height inches and its rows x cols array of panels."""
+    """A figure of width x height inches and its rows x cols array of panels: the spare one
+    :func:`warm_up` built of this layout if there is one (a worker child starts with it), else a new
+    one. A figure is made of the same objects whenever it is made."""
+    layout = (rows, cols, width, height, tuple(sorted(kwargs.items())))
+    return _SPARES.pop(layout, None) or _new_panels(layout)
+
+
+def _new_panels(layout: tuple) -> tuple[Figure, np.ndarray]:
+    rows, cols, width, height, kwargs = layout
     fig = Figure(figsize=(width, height))
-    return fig, fig.subplots(rows, cols, squeeze=False, **kwargs)
+    canvas.ReportCanvas(fig)  # its texts' measures, layouts and parsed mathtext kept for the process
+    return fig, fig.subplots(rows, cols, squeeze=False, **dict(kwargs))
+
+
+_SPARES: dict[tuple, tuple[Figure, np.ndarray]] = {}  # layout -> a figure built ahead, never drawn
+
+
+def stacked(channels: int, row_height: float) -> tuple:
+    """The layout of one panel per channel above each other (sharing their time axis): rows, cols,
+    width and height (inches)."""
+    return channels, 1, 10, row_height * channels + 0.6
+
+
+def grid(axes: int, panel_width: float, panel_height: float) -> tuple:
+    """The layout of one panel per axis, three to a row: rows, cols, width and height (inches)."""
+    cols = min(3, axes)
+    rows = int(np.ceil(axes / cols))
+    return rows, cols, panel_width * cols, panel_height * rows
+
+
+TIME_ROW, WARMUP_ROW = 1.4, 1.3  # inches of a channel's panel in the time series, in the warm-up
+ADEV_PANEL, TEMPERATURE_PANEL = (3.6, 3.0), (3.6, 2.6)  # inches of an axis' panel (width, height)
+RESIDUALS = (1, 1, 10, 2.8)
+
+
+def report_layouts(axes: int, temperature: bool) -> list[tuple]:
+    """The layouts (:func:`panels`' arguments) of the figures of a session report of ``axes`` axes,
+    with or without the temperature."""
+    channels = axes + temperature
+    shared = (("sharex", True),)
+    layouts = [(*stacked(channels, TIME_ROW), shared), (*stacked(channels, WARMUP_ROW), shared),
+               (*grid(axes, *ADEV_PANEL), ()), (*RESIDUALS, ())]  # fmt: skip
+    return layouts + ([(*grid(axes, *TEMPERATURE_PANEL), ())] if temperature else [])
 
 
 def png(fig, left: float = 0.75, right: float = 0.15, bottom: float = 0.5, top: float = 0.3,
@@ -69,15 +110,23 @@ def png(fig, left: float = 0.75, right: float = 0.15, bottom: float = 0.5, top: 
 
 
 def warm_up() -> None:
-    """Draw a small log-log panel with the texts of a report (tick labels in mathtext, a legend, an
-    annotation, in each font size used), so that the fonts and the mathtext parser are loaded."""
+    """Load what every report's figures use, once: the fonts and the mathtext of the tick labels of a
+    log axis (each decade from 1e-12 to 1e4: parsed once for the process, see
+    :mod:`allanflow.canvas`), and a spare figure of each layout of the usual reports (six axes or
+    three, with or without the temperature). A process that forks a child per report (the worker)
+    so gives them to each child: a quarter of a report's CPU."""
     fig, axs = panels(1, 1, 3.0, 2.0)
     ax = axs[0, 0]
     ax.loglog([0.01, 100.0], [1e-4, 1e-2], "o", label="τ")
+    ax.set_yticks(10.0 ** np.arange(-12, 5))  # a label at every decade of 1e-12 ... 1e4
     ax.annotate("N", (1.0, 1e-3), fontsize=7)
     ax.set_title("ax")
     ax.legend(fontsize=6)
     png(fig)
+    for axes, temperature in itertools.product((len(AXES), len(ACCEL_AXES)), (True, False)):
+        for layout in report_layouts(axes, temperature):
+            if layout not in _SPARES:
+                _SPARES[layout] = _new_panels(layout)
 
 
 def envelope(t: np.ndarray, y: np.ndarray, columns: int = MAX_COLUMNS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -97,7 +146,7 @@ def timeseries(
     """Each channel of ``samples`` (a DataFrame or ColumnTable) over its time ``t_s`` (s), with the
     warm-up cut, the kept stretch, the gaps and the stretches cut for motion or reorientation marked."""
     channels = [c for c in samples.columns if c not in ("t", "line")]
-    fig, axes = panels(len(channels), 1, 10, 1.4 * len(channels) + 0.6, sharex=True)
+    fig, axes = panels(*stacked(len(channels), TIME_ROW), sharex=True)
     t = t_s / 3600.0
     for k, (ax, name) in enumerate(zip(axes[:, 0], channels)):
         tt, lo, hi = envelope(t, samples[name].to_numpy())
@@ -120,7 +169,7 @@ def timeseries(
 def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
     """Block means minus the settled level per channel, the fitted settling and the cut."""
     channels = evidence["channels"]
-    fig, axes = panels(len(channels), 1, 10, 1.3 * len(channels) + 0.6, sharex=True)
+    fig, axes = panels(*stacked(len(channels), WARMUP_ROW), sharex=True)
     for k, (ax, (name, ev)) in enumerate(zip(axes[:, 0], channels.items())):
         t = (np.asarray(ev["block_t_s"]) + offset_s) / 60.0
         means = np.asarray(ev["block_mean"])
@@ -147,9 +196,8 @@ def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, exclud
     """Per axis: ADEV with 68 % bars, the fitted model and its five asymptotes; the tau ranges left out
     of the fit (``excluded``: axis -> list of {tau_lo_s, tau_hi_s}) shaded."""
     axes_names = allan["axis"].unique(maintain_order=True).to_list()
-    cols = min(3, len(axes_names))
-    rows = int(np.ceil(len(axes_names) / cols))
-    fig, axs = panels(rows, cols, 3.6 * cols, 3.0 * rows)
+    rows, cols, width, height = grid(len(axes_names), *ADEV_PANEL)
+    fig, axs = panels(rows, cols, width, height)
     for k, axis in enumerate(axes_names):
         ax = axs[k // cols, k % cols]
         part = allan.filter(pl.col("axis") == axis).sort("tau_s")
@@ -209,7 +257,7 @@ def _mark_terms(ax, tau: np.ndarray, dev: np.ndarray, terms: dict) -> None:
 
 def residuals(allan: pl.DataFrame, noise_axes: dict, model_fn) -> bytes:
     """Relative residual of each point against the fitted model, one line per axis."""
-    fig, axs = panels(1, 1, 10, 2.8)
+    fig, axs = panels(*RESIDUALS)
     ax = axs[0, 0]
     for k, axis in enumerate(allan["axis"].unique(maintain_order=True).to_list()):
         terms = noise_axes.get(axis)
@@ -241,9 +289,8 @@ def bias_vs_temperature(block_means: dict[str, list], coefficients: dict[str, di
     coefficient's line and its 95 % interval as a band."""
     temp = np.asarray(block_means["temp_c"])
     names = [a for a in block_means if a != "temp_c"]
-    cols = min(3, len(names))
-    rows = int(np.ceil(len(names) / cols))
-    fig, axs = panels(rows, cols, 3.6 * cols, 2.6 * rows)
+    rows, cols, width, height = grid(len(names), *TEMPERATURE_PANEL)
+    fig, axs = panels(rows, cols, width, height)
     x = np.linspace(temp.min(), temp.max(), 20)
     for k, axis in enumerate(names):
         ax = axs[k // cols, k % cols]
