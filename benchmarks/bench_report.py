@@ -1,7 +1,9 @@
 """The report stage's CPU per session, as the worker's children pay it: each report runs in a child
-forked from a process that imported every stage and warmed up as the worker does, once with the
-figures' lighter ticks (``allanflow.ticks``) and once with matplotlib's own (the baseline, measured in
-the same run, interleaved). The two pages must be byte-identical; the script says so or fails.
+forked from a process that imported every stage and warmed up as the worker does, once as the report
+draws its figures (the lighter ticks of ``allanflow.ticks``, the texts kept by ``allanflow.canvas``, the
+spare figures of ``plots.warm_up``) and once with plain matplotlib (its own ticks, canvas and renderer,
+every figure new: the baseline, measured in the same run, interleaved). The two pages must be
+byte-identical; the script says so or fails.
 
     nice python benchmarks/bench_report.py --project . --sessions mpu6050_a a302ex_a [--repeat 3]
 
@@ -24,17 +26,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from harness import interleaved, machine_line, ratio_line  # noqa: E402
 
 
-def report_in_child(project: Path, session: str, out: Path, plain_ticks: bool) -> float:
+def report_in_child(project: Path, session: str, out: Path, plain: bool) -> float:
     """Run the report of ``session`` in a forked child; its CPU seconds (user + system)."""
     stage = settings(project, session)  # the job's command line, made before the job
     pid = os.fork()
     if pid == 0:
         code = 1
         try:
-            from allanflow import cli, ticks
+            from allanflow import canvas, cli, plots, ticks
 
-            if plain_ticks:
+            if plain:
                 ticks.lighten = lambda ax: None
+                canvas.ReportCanvas = lambda fig: None  # the Figure's own canvas: savefig's Agg
+                plots._SPARES.clear()
             r = project / "results" / session
             code = cli.main(
                 ["report", f"--settings={stage}", f"--samples={r}/samples.parquet",
@@ -70,24 +74,22 @@ def main() -> None:
     print(machine_line())
     with tempfile.TemporaryDirectory() as tmp:
         for session in args.sessions:
-            pages = {name: Path(tmp) / f"{session}-{name}.html" for name in ("lighter", "plain")}
+            pages = {name: Path(tmp) / f"{session}-{name}.html" for name in ("report", "plain")}
             timings = interleaved(
                 {
-                    "lighter ticks": functools.partial(report_in_child, args.project, session, pages["lighter"], False),
-                    "matplotlib's ticks": functools.partial(
-                        report_in_child, args.project, session, pages["plain"], True
-                    ),
+                    "report": functools.partial(report_in_child, args.project, session, pages["report"], False),
+                    "plain matplotlib": functools.partial(report_in_child, args.project, session, pages["plain"], True),
                 },
                 args.repeat,
             )
             digests = {name: hashlib.sha256(page.read_bytes()).hexdigest() for name, page in pages.items()}
-            if digests["lighter"] != digests["plain"]:
+            if digests["report"] != digests["plain"]:
                 raise SystemExit(f"{session}: the pages differ ({digests})")
             for name, timing in timings.items():
                 print(f"{session} {name}: CPU {timing.text()}")
-            ours, baseline = timings["lighter ticks"], timings["matplotlib's ticks"]
-            print(ratio_line(f"{session} report CPU", ours, baseline, "matplotlib's ticks"))
-            print(f"{session}: the two pages are byte-identical (sha256 {digests['lighter'][:16]}...)")
+            ours, baseline = timings["report"], timings["plain matplotlib"]
+            print(ratio_line(f"{session} report CPU", ours, baseline, "plain matplotlib"))
+            print(f"{session}: the two pages are byte-identical (sha256 {digests['report'][:16]}...)")
 
 
 if __name__ == "__main__":

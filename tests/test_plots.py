@@ -3,6 +3,8 @@ figures built ahead (plots.warm_up) draw the PNG bytes of plain matplotlib."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import polars as pl
 import pytest
@@ -216,3 +218,25 @@ def test_texts_kept_for_the_process_draw_the_bytes_of_matplotlibs_renderer(plain
 def test_every_figure_parses_its_mathtext_with_one_parser():
     first, second = canvas.ReportRenderer(10, 10, 90), canvas.ReportRenderer(20, 30, 72)
     assert first.mathtext_parser is second.mathtext_parser
+
+
+def test_without_matplotlibs_glyph_layout_the_texts_are_drawn_by_matplotlib(plain, monkeypatch):
+    """Before matplotlib 3.11 RendererAgg draws a text in one piece: the renderer leaves drawing to it."""
+    monkeypatch.setattr(canvas, "GLYPH_LAYOUT", False)
+    table = allan_table()
+    terms = fitted(table)
+    lighter, reference = plain(lambda: plots.residuals(table, terms, model_adev))
+    assert lighter == reference
+
+
+def test_a_forked_child_keeps_none_of_its_parents_texts():
+    """They hold FreeType fonts, which must not cross a fork: the child measures and parses anew."""
+    table = allan_table()
+    plots.residuals(table, fitted(table), model_adev)
+    parser = canvas.ReportRenderer(10, 10, 90).mathtext_parser
+    assert canvas.ReportRenderer._layouts and canvas.ReportRenderer._measures
+    pid = os.fork()
+    if pid == 0:
+        kept = canvas.ReportRenderer._layouts or canvas.ReportRenderer._measures
+        os._exit(1 if kept or canvas.ReportRenderer(10, 10, 90).mathtext_parser is parser else 0)
+    assert os.waitpid(pid, 0)[1] == 0

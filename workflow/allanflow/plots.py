@@ -110,15 +110,14 @@ def png(fig, left: float = 0.75, right: float = 0.15, bottom: float = 0.5, top: 
 
 
 def warm_up() -> None:
-    """Load what every report's figures use, once: the fonts and the mathtext of the tick labels of a
-    log axis (each decade from 1e-12 to 1e4: parsed once for the process, see
-    :mod:`allanflow.canvas`), and a spare figure of each layout of the usual reports (six axes or
+    """Load what every report's figures use, once: the fonts' files found and matplotlib's mathtext
+    grammar built (a small log-log panel with the texts of a report, drawn: the fonts themselves a
+    forked child opens anew), and a spare figure of each layout of the usual reports (six axes or
     three, with or without the temperature). A process that forks a child per report (the worker)
-    so gives them to each child: a quarter of a report's CPU."""
+    so gives them to each child (a quarter of a second a report)."""
     fig, axs = panels(1, 1, 3.0, 2.0)
     ax = axs[0, 0]
     ax.loglog([0.01, 100.0], [1e-4, 1e-2], "o", label="τ")
-    ax.set_yticks(10.0 ** np.arange(-12, 5))  # a label at every decade of 1e-12 ... 1e4
     ax.annotate("N", (1.0, 1e-3), fontsize=7)
     ax.set_title("ax")
     ax.legend(fontsize=6)

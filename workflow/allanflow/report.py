@@ -176,8 +176,9 @@ def render_session(
 
 def warm_up() -> None:
     """What the first report of a process pays once: the page templates compiled, the figures' fonts
-    and matplotlib's mathtext parser loaded (:func:`allanflow.plots.warm_up`). For a process that forks
-    a child per report (the worker): each child starts with them, a tenth of a second less per report."""
+    found and matplotlib's mathtext grammar built, and a spare figure of each usual layout built
+    (:func:`allanflow.plots.warm_up`). For a process that forks a child per report (the worker): each
+    child starts with them (the spares: a quarter of a second a report)."""
     for name in ("session.html.j2", "comparison.html.j2"):
         environment().get_template(name)
     plots.warm_up()
