@@ -257,7 +257,7 @@ def warm_up() -> None:
     Image.init()  # the image plugins, which the first savefig loads
     from allanflow import report
 
-    report.warm_up()  # the page templates, the figures' fonts and mathtext parser: 0.1 s per report
+    report.warm_up()  # the page templates, fonts, mathtext parser and spare figures of the usual layouts
     from numba.core.registry import cpu_target
 
     cpu_target.target_context.refresh()  # numba's typing registries: a third of a second per process
