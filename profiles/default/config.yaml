@@ -2,7 +2,7 @@
 # the documented `snakemake --cores 2` uses it without flags: one failing job does not stop the other
 # sessions (keep-going), and a rerun after a kill or a power cut recomputes the half-written outputs
 # (rerun-incomplete). Memory per stage is the measured peak on a 24 h x 1 kHz session (ingest 0.5,
-# checks 3.4, trim 3.0, allan 1.8, report 2.5 GB, counting the pages a job shares with the worker;
+# checks 3.5, trim 3.1, allan 2.2, report 2.4 GB, counting the pages a job shares with the worker;
 # benchmarks/bench_scale.py large) plus a margin; the
 # limits.max_samples default keeps every record within it. They bound what runs side by side when
 # `--resources mem_mb=...` caps the machine's memory.
