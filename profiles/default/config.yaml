@@ -1,7 +1,7 @@
 # The workflow profile of a local run, found by Snakemake 9 beside the Snakefile (profiles/default), so
 # the documented `snakemake --cores 2` uses it without flags: one failing job does not stop the other
 # sessions (keep-going), and a rerun after a kill or a power cut recomputes the half-written outputs
-# (rerun-incomplete). Memory per stage is the measured peak on a 24 h x 1 kHz session (ingest 0.5,
+# (rerun-incomplete). Memory per stage is the measured peak on a 24 h x 1 kHz session (ingest 0.7,
 # checks 3.5, trim 3.1, allan 2.2, report 2.4 GB, counting the pages a job shares with the worker;
 # benchmarks/bench_scale.py large) plus a margin; the
 # limits.max_samples default keeps every record within it. They bound what runs side by side when

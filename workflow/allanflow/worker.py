@@ -20,7 +20,7 @@ That waiting process is itself a start-up per job, about a tenth of a second of 
 script (the interpreter's site packages and .pth files, a version manager's shim, the CLI's imports). So
 the worker writes a client of its own into its folder, which the run puts first on the jobs' PATH: an
 ``allanflow`` that runs the worker's interpreter without site (``-IS``) and imports this module only,
-about a hundredth of a second. The socket listens before the worker's imports: a job that starts
+a third of that. The socket listens before the worker's imports: a job that starts
 meanwhile waits for them rather than importing everything itself.
 
 Not used on a cluster (each job runs on its own node) or with ``--use-conda`` (the jobs' environment
@@ -438,7 +438,8 @@ def start(log_path: str) -> Worker | None:
         time.sleep(0.01)
     os.environ[ENV] = path
     if os.path.exists(client):
-        os.environ["PATH"] = os.pathsep.join([os.path.dirname(client), os.environ.get("PATH", "")])
+        rest = os.environ.get("PATH")  # never an empty entry: that would be the working folder
+        os.environ["PATH"] = os.path.dirname(client) + (os.pathsep + rest if rest else "")
     return Worker(process, folder)
 
 
