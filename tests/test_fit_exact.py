@@ -274,3 +274,14 @@ def test_flicker_amplitude_made_once_gives_the_bits_of_the_per_draw_code(n, rate
     fast, slow = np.random.default_rng(n), np.random.default_rng(n)
     for _ in range(3):  # the first call computes the amplitude, the next ones reuse it
         assert same(flicker_noise(n, rate_hz, b, fast), flicker_reference(n, rate_hz, b, slow))
+
+
+def test_a_long_records_flicker_amplitude_is_not_kept():
+    # the amplitude is the record's own size: a day at 1 kHz would keep 346 MB per B value
+    from allanflow.simulate import KEPT_AMPLITUDE_POINTS, _flicker_amplitude, flicker_noise
+
+    n = 2 * KEPT_AMPLITUDE_POINTS
+    kept = _flicker_amplitude.cache_info().currsize
+    fast, slow = np.random.default_rng(1), np.random.default_rng(1)
+    assert same(flicker_noise(n, 100.0, 1e-4, fast), flicker_reference(n, 100.0, 1e-4, slow))
+    assert _flicker_amplitude.cache_info().currsize == kept

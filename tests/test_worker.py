@@ -101,9 +101,9 @@ def test_the_client_imports_the_standard_library_and_the_worker_only(served):
     *_, client = served
     with open(client) as fh:
         interpreter, flags = fh.readline()[2:].split()
-        code = fh.read().replace("from allanflow.worker import client_main\nsys.exit(client_main(sys.argv[1:]))",
-                                 "import allanflow.worker\nprint(' '.join(sys.modules))")  # fmt: skip
-    assert flags == "-IS" and "import allanflow.worker" in code
+        code = fh.read()
+    assert flags == "-IS" and "\nsys.exit(client_main(sys.argv[1:], {" in code
+    code = code[: code.index("sys.exit(client_main(")] + "print(' '.join(sys.modules))"
     loaded = subprocess.run([interpreter, flags, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     foreign = {m for m in loaded if m.split(".")[0] not in sys.stdlib_module_names} - {"__main__"}
     assert foreign == {"allanflow", "allanflow.worker"}
@@ -120,6 +120,43 @@ def test_where_no_worker_serves_the_client_runs_the_console_script(served, tmp_p
         assert (tmp_path / "kalibr_imu.yaml").is_file()
     else:
         assert out.startswith("allanflow ")
+
+
+def test_a_client_refused_by_the_worker_does_not_ask_it_again(served, tmp_path):
+    # the console script the client falls back to would otherwise connect (and wait) a second time
+    *_, client = served
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(str(tmp_path / "socket"))
+    listener.listen(8)
+    job = allanflow(export_args(tmp_path), tmp_path, str(tmp_path / "socket"), client)
+    asked = 0
+    listener.settimeout(60)
+    while job.poll() is None:
+        try:
+            conn, _ = listener.accept()
+        except TimeoutError:
+            break
+        asked += 1
+        for fd in socket.recv_fds(conn, 1 << 20, 3)[1]:
+            os.close(fd)  # the job's streams: its pipes end when it does
+        conn.sendall(worker._frame({"refused": "another interpreter or package"}))
+        conn.close()
+        listener.settimeout(2)
+    _, err = job.communicate(timeout=120)
+    listener.close()
+    assert job.returncode == 0, err
+    assert asked == 1 and (tmp_path / "kalibr_imu.yaml").is_file()
+
+
+def test_a_job_with_other_python_variables_goes_to_the_console_script(monkeypatch):
+    # its PYTHONPATH could import other code than the worker's: the console script decides
+    ran = []
+    monkeypatch.setattr(worker, "forward", lambda argv: pytest.fail("the client asked the worker"))
+    monkeypatch.setattr(os, "execvp", lambda name, argv: ran.append((name, argv, os.environ.get(worker.ENV))))
+    monkeypatch.setenv("PYTHONPATH", "/elsewhere")
+    monkeypatch.setenv(worker.ENV, "/some/socket")
+    worker.client_main(["export"], {"PYTHONPATH": "/the/workers"})
+    assert ran == [("allanflow", ["allanflow", "export"], "/some/socket")]
 
 
 def test_a_bug_in_a_served_job_fails_it_with_its_traceback(served, tmp_path):

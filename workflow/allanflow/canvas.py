@@ -7,7 +7,8 @@ legend entries anew (a tenth of a report's CPU). :class:`ReportRenderer` keeps t
 - the measures (width, height, descent) and the glyphs' places of a plain text, keyed on what FreeType
   computes them from: the string, the font object (its files, hinting and kerning factors), its size,
   the dpi and the hinting flags;
-- parsed mathtext, by one parser for every renderer (matplotlib keys its parse cache on the parser).
+- parsed mathtext, by one parser for every renderer (matplotlib keys its parse cache on the parser, not
+  on the ``mathtext.*`` rcParams: those must stay as set at import, as the report's figures keep them).
 
 A forked child starts with none of them: they hold FreeType fonts, which must not cross a fork (the
 parent's and the child's reads of a font file would share its file offset; matplotlib empties its own

@@ -43,10 +43,15 @@ def flicker_noise(n: int, rate_hz: float, b: float, rng: np.random.Generator) ->
     if b == 0 or n < 2:
         return np.zeros(n)
     n_fft = scipy.fft.next_fast_len(n, real=True)  # a smooth length: a prime n would make the FFT slow
-    amplitude = _flicker_amplitude(n_fft, rate_hz, b)
+    # kept for the bootstrap's short records only: a long simulated record's amplitude is its own size
+    shaping = _flicker_amplitude if n_fft <= KEPT_AMPLITUDE_POINTS else _flicker_amplitude.__wrapped__
+    amplitude = shaping(n_fft, rate_hz, b)
     size = amplitude.size
     spectrum = amplitude * (rng.standard_normal(size) + 1j * rng.standard_normal(size)) / math.sqrt(2)
     return scipy.fft.irfft(spectrum, n_fft)[:n]
+
+
+KEPT_AMPLITUDE_POINTS = 1 << 16  # FFT length up to which flicker_noise keeps its amplitudes (256 KB each)
 
 
 @functools.lru_cache(maxsize=8)

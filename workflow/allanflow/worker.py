@@ -116,12 +116,16 @@ def forward(argv: list[str]) -> int | None:
     return _wait_for_child(sock, reply["pid"])
 
 
-def client_main(argv: list[str]) -> int:
+def client_main(argv: list[str], worker_environment: dict[str, str]) -> int:
     """The worker's client (see :func:`write_client`): the command's exit status from the worker, or, where
-    none serves it, the command run by the ``allanflow`` this client stands in front of on the PATH."""
-    code = forward(argv)
-    if code is not None:
-        return code
+    none serves it, the command run by the ``allanflow`` this client stands in front of on the PATH. A job
+    whose Python variables (PYTHONPATH, ...) are not the worker's could import other code: the console
+    script runs it, and the worker's identity check decides."""
+    if _python_environment() == worker_environment:
+        code = forward(argv)
+        if code is not None:
+            return code
+        os.environ[ENV] = "off"  # asked already: the console script does not wait for the worker again
     here = os.path.dirname(os.path.abspath(sys.argv[0]))
     path = os.environ.get("PATH", "").split(os.pathsep)
     os.environ["PATH"] = os.pathsep.join(entry for entry in path if os.path.abspath(entry or ".") != here)
@@ -130,6 +134,11 @@ def client_main(argv: list[str]) -> int:
     except OSError as err:
         print(f"allanflow: no allanflow on the PATH behind the run's worker client ({err})", file=sys.stderr)
         return 1
+
+
+def _python_environment() -> dict[str, str]:
+    """This process' PYTHON* variables: with the interpreter, what decides which code it imports."""
+    return {name: value for name, value in os.environ.items() if name.startswith("PYTHON")}
 
 
 def _wait_for_child(sock: socket.socket, pid: int) -> int:
@@ -195,11 +204,11 @@ def serve(path: str, run_command, log_path: str | None = None, client: str | Non
         os.environ.setdefault(name, "1")
     parent = os.getppid()
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    listener.bind(f"{path}.partial")
+    listener.bind(f"{path}~")  # one character more: a socket's path has at most 107
     listener.listen(64)
     if client:
         write_client(client)
-    os.replace(f"{path}.partial", path)  # the socket is there once it listens and the client is written
+    os.replace(f"{path}~", path)  # the socket is there once it listens and the client is written
     warm_up()
     log = open(log_path, "a", buffering=1) if log_path else None
     running: dict[int, tuple[list[str], float]] = {}
@@ -229,16 +238,17 @@ def write_client(path: str) -> None:
     import allanflow
 
     shebang = f"#!{sys.executable} -IS"
-    if not sys.executable or any(c.isspace() for c in sys.executable) or len(shebang) > 127:
+    if not sys.executable or any(c.isspace() for c in sys.executable) or len(shebang.encode()) > 127:
         return
     root = os.path.dirname(os.path.dirname(os.path.abspath(allanflow.__file__)))
     text = (f"{shebang}\n"
             "# The stage commands of one local run, served by its worker (allanflow.worker), which wrote\n"
             "# this file and removes it when the run ends.\n"
             f"import sys\nsys.path.insert(0, {root!r})\n"
-            "from allanflow.worker import client_main\nsys.exit(client_main(sys.argv[1:]))\n")  # fmt: skip
+            "from allanflow.worker import client_main\n"
+            f"sys.exit(client_main(sys.argv[1:], {_python_environment()!r}))\n")  # fmt: skip
     partial = f"{path}.partial"
-    with open(partial, "w") as fh:
+    with open(partial, "w", encoding="utf-8") as fh:
         fh.write(text)
     os.chmod(partial, 0o755)
     os.replace(partial, path)  # a job never finds half a client
