@@ -126,14 +126,18 @@ def client_main(argv: list[str], worker_environment: dict[str, str]) -> int:
         if code is not None:
             return code
         os.environ[ENV] = "off"  # asked already: the console script does not wait for the worker again
-    here = os.path.dirname(os.path.abspath(sys.argv[0]))
-    path = os.environ.get("PATH", "").split(os.pathsep)
-    os.environ["PATH"] = os.pathsep.join(entry for entry in path if os.path.abspath(entry or ".") != here)
+    _leave_path(os.path.dirname(os.path.abspath(sys.argv[0])))
     try:
         os.execvp("allanflow", ["allanflow", *argv])
     except OSError as err:
         print(f"allanflow: no allanflow on the PATH behind the run's worker client ({err})", file=sys.stderr)
         return 1
+
+
+def _leave_path(folder: str) -> None:
+    """Take the (absolute) ``folder`` off this process' PATH, however an entry spells it."""
+    path = os.environ.get("PATH", "").split(os.pathsep)
+    os.environ["PATH"] = os.pathsep.join(entry for entry in path if os.path.abspath(entry or ".") != folder)
 
 
 def _python_environment() -> dict[str, str]:
@@ -461,9 +465,7 @@ def stop(worker: Worker | None) -> None:
     os.environ.pop(ENV, None)
     if worker is None:
         return
-    client_folder = os.path.join(worker.folder, "bin")
-    path = os.environ.get("PATH", "").split(os.pathsep)
-    os.environ["PATH"] = os.pathsep.join(entry for entry in path if entry != client_folder)
+    _leave_path(os.path.join(worker.folder, "bin"))
     worker.process.terminate()
     try:
         worker.process.wait(timeout=STOP_WAIT_S + 5)
