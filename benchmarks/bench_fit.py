@@ -1,6 +1,6 @@
 """CPU seconds of the fit stage per session, this tree against a baseline tree, in warm processes.
 
-    python benchmarks/bench_fit.py --project /tmp/scale20/many --baseline /tmp/main-2ac0a04 [--sessions 6]
+    python benchmarks/bench_fit.py --project /tmp/scale100mix/many --baseline /tmp/main-46d733e [--sessions 6]
 
 The project is one that ran up to its allan stage (``results/<session>/allan.parquet`` and ``qc.json``,
 e.g. a ``bench_scale.py many`` folder); the baseline a source tree of the code to compare with (``git
@@ -24,7 +24,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from harness import Timing, machine_line, ratio_line
+from harness import Timing, like_worker, machine_line, ratio_line
 
 HERE = Path(__file__).resolve().parent.parent
 
@@ -32,18 +32,15 @@ HERE = Path(__file__).resolve().parent.parent
 def child(code: str, project: str) -> None:
     """Serve rounds: read one JSON request a line ({"out": dir, "cache": dir or null}), run every session's
     fit and answer with the CPU seconds per session."""
-    import importlib
     import time
 
     sys.path.insert(0, f"{code}/workflow")
     import allanflow
     import yaml
-    from allanflow import worker
 
     assert allanflow.__file__.startswith(str(Path(code).resolve())), f"{allanflow.__file__} is not under {code}"
 
-    for module in worker.PRELOAD:
-        importlib.import_module(module)
+    like_worker()
     from allanflow.cli import main
     from allanflow.config import resolved, stage_settings
 

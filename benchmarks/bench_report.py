@@ -17,41 +17,34 @@ import argparse
 import functools
 import hashlib
 import json
-import os
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import interleaved, machine_line, ratio_line  # noqa: E402
+from harness import child_cpu, interleaved, like_worker, machine_line, ratio_line  # noqa: E402
 
 
 def report_in_child(project: Path, session: str, out: Path, plain: bool) -> float:
     """Run the report of ``session`` in a forked child; its CPU seconds (user + system)."""
     stage = settings(project, session)  # the job's command line, made before the job
-    pid = os.fork()
-    if pid == 0:
-        code = 1
-        try:
-            from allanflow import canvas, cli, plots, ticks
 
-            if plain:
-                ticks.lighten = lambda ax: None
-                canvas.ReportCanvas = lambda fig: None  # the Figure's own canvas: savefig's Agg
-                plots._SPARES.clear()
-            r = project / "results" / session
-            code = cli.main(
-                ["report", f"--settings={stage}", f"--samples={r}/samples.parquet",
-                 f"--rejects={r}/rejects.csv", f"--qc={r}/qc.json", f"--allan={r}/allan.parquet",
-                 f"--noise={r}/noise.json", f"--out={out}"],
-                forward=False,
-            )  # fmt: skip
-        finally:
-            os._exit(code or 0)
-    _, status, usage = os.wait4(pid, 0)
-    if status != 0:
-        raise SystemExit(f"the report of {session} failed (status {status})")
-    return usage.ru_utime + usage.ru_stime
+    def run() -> int:
+        from allanflow import canvas, cli, plots, ticks
+
+        if plain:
+            ticks.lighten = lambda ax: None
+            canvas.ReportCanvas = lambda fig: None  # the Figure's own canvas: savefig's Agg
+            plots._SPARES.clear()
+        r = project / "results" / session
+        return cli.main(
+            ["report", f"--settings={stage}", f"--samples={r}/samples.parquet",
+             f"--rejects={r}/rejects.csv", f"--qc={r}/qc.json", f"--allan={r}/allan.parquet",
+             f"--noise={r}/noise.json", f"--out={out}"],
+            forward=False,
+        )  # fmt: skip
+
+    return child_cpu(run, f"the report of {session}")
 
 
 def settings(project: Path, session: str) -> str:
@@ -68,9 +61,7 @@ def main() -> None:
     parser.add_argument("--sessions", nargs="+", required=True)
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    from allanflow import worker
-
-    worker.warm_up()  # what the worker does before its first fork
+    like_worker()
     print(machine_line())
     with tempfile.TemporaryDirectory() as tmp:
         for session in args.sessions:

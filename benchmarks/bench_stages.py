@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import Timing, child_cpu, interleaved, machine_line, ratio_line  # noqa: E402
+from harness import Timing, child_cpu, interleaved, like_worker, machine_line, ratio_line  # noqa: E402
 
 STAGES = ("ingest", "checks", "trim", "allan", "export")
 
@@ -120,12 +120,9 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=3)
     a = p.parse_args()
     import yaml
-    from allanflow import worker
     from allanflow.config import resolved
 
-    for name in worker.BLAS_THREADS:
-        os.environ.setdefault(name, "1")
-    worker.warm_up()
+    like_worker()
     project = a.project.resolve()
     config = resolved(yaml.safe_load((project / "config.yaml").read_text()))
     print(machine_line())

@@ -72,3 +72,13 @@ def child_cpu(run: Callable[[], int | None], what: str) -> float:
     if status != 0:
         raise SystemExit(f"{what} failed (status {status})")
     return usage.ru_utime + usage.ru_stime
+
+
+def like_worker() -> None:
+    """Make this process what the run's worker is before its first fork: one BLAS thread, as every job
+    has (set before numpy loads), and every stage imported and warmed (``allanflow.worker.warm_up``)."""
+    from allanflow import worker
+
+    for name in worker.BLAS_THREADS:
+        os.environ.setdefault(name, "1")
+    worker.warm_up()

@@ -341,12 +341,9 @@ def _profile_theta(w: Weighted, avar, j: int, value: float) -> np.ndarray:
 
 def _profile_thetas(w: Weighted, rows: np.ndarray, j: int, value: float) -> np.ndarray:
     """:func:`_profile_theta` of each row of ``rows`` (B, n), the same numbers (B, p)."""
-    others, rest_problem = w.holding(j)
-    rhs = (rows - w.basis[:, j] * value) / rest_problem.sigma
-    maxiter = 50 * rest_problem.scaled.shape[1]
-    rest = np.array([nnls_solution(rest_problem.scaled, r, maxiter, rest_problem.finite) for r in rhs])
+    others, rest = w.holding(j)
     thetas = np.empty((len(rows), w.basis.shape[1]))
-    thetas[:, others] = rest / rest_problem.scale
+    thetas[:, others] = [rest.solve(held) for held in rows - w.basis[:, j] * value]
     thetas[:, j] = value
     return thetas
 
@@ -358,27 +355,21 @@ def _rows_wrss(basis: np.ndarray, rows: np.ndarray, sigma: np.ndarray, thetas: n
     return np.sum(((model - rows) / sigma) ** 2, axis=1)
 
 
-def profile_excess(w: Weighted, avar, j: int, value: float, best: float) -> float:
-    """Increase of the weighted residual sum of squares when term j is held at ``value``."""
-    return _Profile(w, avar, j, best)(value)
-
-
 class _Profile:
-    """``profile_excess(w, avar, j, value, best)`` as a function of ``value``, with what does not depend
-    on the value looked up once (a bisection asks for sixty values)."""
+    """The increase of the weighted residual sum of squares over ``best`` when term j is held at a value,
+    as a function of that value, with what does not depend on it looked up once (a bisection asks for
+    sixty values)."""
 
     def __init__(self, w: Weighted, avar: np.ndarray, j: int, best: float = 0.0) -> None:
         others, self.rest = w.holding(j)
         self.others, self.j, self.column, self.avar, self.best = np.array(others), j, w.basis[:, j], avar, best
-        self.basis, self.sigma, self.maxiter = w.basis, w.sigma, 50 * self.rest.scaled.shape[1]
+        self.basis, self.sigma = w.basis, w.sigma
         self.theta = np.empty(w.basis.shape[1])
 
     def theta_at(self, value: float) -> np.ndarray:
-        """The best fit with term j held at ``value`` (the other terms refitted: ``rest.solve``'s steps);
-        the array is reused by the next call."""
-        rest = self.rest
-        held = (self.avar - self.column * value) / rest.sigma
-        self.theta[self.others] = nnls_solution(rest.scaled, held, self.maxiter, rest.finite) / rest.scale
+        """The best fit with term j held at ``value`` (the other terms refitted); the array is reused by
+        the next call."""
+        self.theta[self.others] = self.rest.solve(self.avar - self.column * value)
         self.theta[self.j] = value
         return self.theta
 
