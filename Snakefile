@@ -22,6 +22,7 @@ include: "workflow/rules/fit.smk"
 include: "workflow/rules/export.smk"
 include: "workflow/rules/report.smk"
 include: "workflow/rules/compare.smk"
+include: "workflow/rules/scheduler.smk"
 include: "workflow/rules/worker.smk"
 include: "workflow/rules/summary.smk"
 

@@ -12,6 +12,11 @@ worker's line for it in results/logs/worker.log (its benchmark file sees only th
     python benchmarks/bench_scale.py many [--sessions 100] [--hours 2] [--rate-hz 100] [--mixed]
     python benchmarks/bench_scale.py dag [--sessions 1000]                 # time of `snakemake -n`
 
+``--versus "ARGS"`` (many) runs the same workload a second time, from scratch, with ARGS added to
+Snakemake's command line, and prints both runs and the ratio of their wall times: for instance
+``--versus "--max-jobs-per-timespan 101/1s"`` keeps Snakemake's job rate limiter, which
+workflow/rules/scheduler.smk drops only at its default limit.
+
 Every output file's SHA-256 (results/, the logs and benchmark files aside) is written to
 <dir>/<workload>/outputs.sha256; ``--baseline FILE`` compares this run's outputs with such a file
 written by another version of the code, file by file, and prints what differs.
@@ -24,6 +29,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import resource
+import shlex
 import shutil
 import subprocess
 import sys
@@ -217,6 +223,7 @@ def main() -> None:
         "--mixed", action="store_true", help="many: cut session k's first 6k seconds, so no two records share a length"
     )
     parser.add_argument("--baseline", type=Path, help="an outputs.sha256 of another run to compare with")
+    parser.add_argument("--versus", help="many: Snakemake options of a second run, compared side by side")
     args = parser.parse_args()
     data = args.dir / "data"
     data.mkdir(parents=True, exist_ok=True)
@@ -240,12 +247,19 @@ def main() -> None:
             logs[f"s{i:03d}"] = data / f"many_{hours:g}h_{rate:g}hz_{i:03d}.log"
             if not logs[f"s{i:03d}"].exists():
                 write_log(logs[f"s{i:03d}"], hours, rate, seed=100 + i)
-        project = make_project(args.dir / "many", logs, warmup_step_s=6 if args.mixed else 0)
-        machine = machine_line()
-        total = run_snakemake(project, "--cores", "2")
         mix = ", each cut to a length of its own" if args.mixed else ""
-        report(f"{count} sessions of {hours:g} h at {rate:g} Hz{mix}", project, total, machine)
-        compare_outputs(project, args.baseline)
+        title = f"{count} sessions of {hours:g} h at {rate:g} Hz{mix}"
+        runs = [[]] + ([shlex.split(args.versus)] if args.versus else [])
+        totals = []
+        for extra in runs:
+            project = make_project(args.dir / "many", logs, warmup_step_s=6 if args.mixed else 0)
+            machine = machine_line()
+            totals.append(run_snakemake(project, "--cores", "2", *extra))
+            report(title + (f", with {' '.join(extra)}" if extra else ""), project, totals[-1], machine)
+            compare_outputs(project, args.baseline)
+        if args.versus:
+            (wall, cpu), (versus_wall, versus_cpu) = totals
+            print(f"with {args.versus} / without: wall {versus_wall / wall:.2f}, CPU {versus_cpu / cpu:.2f}")
     else:
         count = args.sessions or 1000
         log = data / "tiny.log"

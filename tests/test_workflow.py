@@ -237,3 +237,17 @@ def test_theo1_in_the_kinds_extends_the_fit_beyond_the_last_oadev_tau(built, tmp
         for axis, axis_quality in quality.items():
             beyond = theo1.filter((pl.col("axis") == axis) & (pl.col("tau_s") > oadev["tau_s"].max()))
             assert beyond.height > 0 and axis_quality["tau_max_s"] == pytest.approx(beyond["tau_s"].max())
+
+
+def test_a_local_run_wakes_its_scheduler_only_when_a_job_ends(built, tmp_path):
+    # Snakemake's default job rate limiter would add a wake-up per second for every finished job (see
+    # workflow/rules/scheduler.smk); with one core, jobs are always waiting, so each wake-up is a pass
+    # that logs its ready jobs
+    root = with_a_new_session(built, tmp_path)
+    result = subprocess.run(
+        ["snakemake", "--cores", "1", "--verbose"], cwd=root, capture_output=True, text=True, timeout=900
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    jobs = result.stderr.count("\nrule ") + result.stderr.count("\nlocalrule ")
+    passes = result.stderr.count("Ready jobs:")
+    assert jobs >= 9 and passes <= jobs + 2, (jobs, passes)

@@ -26,6 +26,7 @@ WORKER = []
 
 
 onstart:
+    unthrottle_local_scheduler()
     if (
         workflow.local_exec
         and not workflow.deployment_settings.deployment_method
