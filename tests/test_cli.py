@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import shutil
 import subprocess
+
+from allanflow.runtime.package_digest import package_digest
 
 SETTINGS = json.dumps({"session": "s", "sensor_id": "x", "sensor": {"format": "csv"}, "qc": {}, "warmup": "auto"})
 INGEST = json.dumps({"session": "s", "sensor_id": "m", "sensor": {"format": "mpu6050-serial", "rate_hz": 100.0}})
@@ -65,20 +69,34 @@ def test_values_starting_with_a_dash_are_values(tmp_path):
     assert samples.is_file()
 
 
-def test_every_argument_is_documented():
-    import argparse
-
+def recorded_arguments(monkeypatch) -> dict[str, list[argparse.Action]]:
+    """Per command (its prog, e.g. "allanflow ingest") the actions allanflow's parser adds, recorded by
+    wrapping argparse's public add_argument while the parser is built."""
     from allanflow.cli import parser
 
-    top = parser()
-    commands = top._subparsers._group_actions[0].choices  # noqa: SLF001 - argparse has no public accessor
+    added: dict[str, list[argparse.Action]] = {}
+    add_argument = argparse.ArgumentParser.add_argument
+
+    def record(self, *args, **kwargs):
+        action = add_argument(self, *args, **kwargs)
+        added.setdefault(self.prog, []).append(action)
+        return action
+
+    monkeypatch.setattr(argparse.ArgumentParser, "add_argument", record)
+    parser()
+    return added
+
+
+def test_every_argument_is_documented(monkeypatch):
+    added = recorded_arguments(monkeypatch)
+    commands = {prog.split()[-1]: actions for prog, actions in added.items() if prog.count(" ") == 1}
     assert {"ingest", "checks", "trim", "allan", "fit", "report", "compare", "simulate", "validate"} <= set(commands)
     listing = run("--help")
     assert listing.returncode == 0 and all(name in listing.stdout for name in commands), listing.stdout
-    for name, sub in commands.items():
+    for name, actions in commands.items():
         shown = run(name, "--help")
         assert shown.returncode == 0, shown.stderr
-        for action in sub._actions:  # noqa: SLF001
+        for action in actions:
             assert action.help and action.help != argparse.SUPPRESS, (name, action.dest)
             # what the user reads: every option (or positional) is listed, with the start of its help text
             flags = action.option_strings or [action.metavar or action.dest]
@@ -86,6 +104,60 @@ def test_every_argument_is_documented():
             assert " ".join(action.help.split()[:3]) in " ".join(shown.stdout.split()), (name, flags, action.help)
     version = run("--version")
     assert version.returncode == 0 and version.stdout.startswith("allanflow ")
+
+
+def ingest_command(tmp_path, *extra: str) -> list[str]:
+    raw = tmp_path / "raw.log"
+    raw.write_text("ax_raw,ay_raw,az_raw\n" + "".join(f"{i % 97},{i % 89},16384\n" for i in range(3000)))
+    outputs = [f"--samples={tmp_path}/out/s.parquet", f"--rejects={tmp_path}/out/r.csv"]
+    (tmp_path / "out").mkdir()
+    return ["allanflow", "ingest", f"--raw={raw}", f"--settings={INGEST}", *outputs, *extra]
+
+
+def test_a_stage_run_by_other_code_than_the_runs_fails_and_writes_nothing(tmp_path):
+    # the run's DAG was built with code "0...0"; this job would run the installed code: results made by it
+    # must not be kept under the run's digest (a package edited while a run is under way)
+    result = subprocess.run(ingest_command(tmp_path, "--code=" + "0" * 64), capture_output=True, text=True)
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        f"allanflow ingest: the allanflow package changed while this run was under way (the run started with "
+        f"code 000000000000, this job found {package_digest()[:12]}): nothing written; rerun snakemake once "
+        "the package is as you want it"
+    ]
+    assert not list((tmp_path / "out").iterdir())
+
+
+def test_a_stage_run_by_the_runs_own_code_runs(tmp_path):
+    result = subprocess.run(ingest_command(tmp_path, f"--code={package_digest()}"), capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "out" / "s.parquet").is_file()
+
+
+def test_the_package_digest_follows_the_code_not_an_editors_files(tmp_path, repo):
+    package = tmp_path / "allanflow"
+    shutil.copytree(repo / "workflow" / "allanflow", package, ignore=shutil.ignore_patterns("__pycache__"))
+    digest = package_digest(package)
+    (package / "stats" / ".fit.py.swp").write_bytes(b"an editor's swap file")
+    assert package_digest(package) == digest
+    with open(package / "stats" / "fit.py", "a") as source:
+        source.write("\n# an edit\n")
+    assert package_digest(package) != digest
+
+
+def test_a_job_out_of_open_files_fails_with_one_line_naming_the_limit(tmp_path):
+    # polars panics (pyo3's PanicException, a BaseException) when the machine refuses it a file
+    import resource
+
+    def few_files():
+        resource.setrlimit(resource.RLIMIT_NOFILE, (6, 6))
+
+    env = {"PATH": os.environ["PATH"], "ALLANFLOW_WORKER": "off"}
+    result = subprocess.run(ingest_command(tmp_path), capture_output=True, text=True, preexec_fn=few_files, env=env)
+    assert result.returncode == 1
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith("allanflow ingest: the job's open files reached its limit: raise it (ulimit -n)"), last
+    assert "Traceback" not in result.stderr
+    assert not list((tmp_path / "out").iterdir())
 
 
 def test_validate_reports_a_bad_config_in_one_line(tmp_path):

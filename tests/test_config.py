@@ -54,6 +54,14 @@ def broken(path: list, value=None, delete: bool = False) -> dict:
         (broken(["qc"], {"policy": {"gap": "fail"}}), "qc.policy: unknown name 'gap'"),
         (broken(["fit"], {"methods": ["least-squares"]}), "fit.methods.0"),
         (broken(["allan"], {"taus": "weekly"}), "allan.taus"),
+        (
+            broken(["allan"], {"taus": True}),
+            "allan.taus: true is not valid, expected one of 'octave', 'decade', 'all' or an integer in [1, 100]",
+        ),
+        (
+            broken(["sessions", "s1", "warmup"], {1, 2}),
+            "sessions.s1.warmup: {1, 2} is not valid, expected a number in [0, 1000000000] or 'auto'",
+        ),
         (broken(["sensors", "csv1"], {"format": "csv"}), "sensors.csv1.columns: required for format csv"),
     ],
 )
@@ -96,6 +104,7 @@ def test_a_fifo_is_refused_by_name(tmp_path):
         ),
         ("a: &a {x: 1}\nb: &b [*a]\nc: [*a, *b, *b]\n", None),
         ("sessions: 1: 2: [\n", "cannot read the config"),
+        ("qc: " + "[" * 5000 + "]" * 5000 + "\n", "cannot read the config (nested too deeply for a config)"),
     ],
 )
 def test_config_files_are_read_strictly(tmp_path, text, message):

@@ -351,19 +351,21 @@ def test_after_ctrl_c_the_screen_tells_the_true_exit_status(tmp_path):
 # --- a results/ the run cannot write ----------------------------------------------------------------
 
 
-def read_only_command(root, command: list[str]) -> list[str]:
-    """``command`` with results/ read-only: a read-only bind mount for root (who writes where the
-    permissions say no), the folder's permissions for anyone else."""
+def read_only_command(root, command: list[str], folder: str = "results") -> list[str]:
+    """``command`` run in ``root`` with its ``folder`` read-only: a read-only bind mount for root (who
+    writes where the permissions say no), the folder's permissions for anyone else."""
     import os
     import shlex
     import shutil
 
+    path = (root / folder).resolve()
     if os.geteuid() != 0:
-        (root / "results").chmod(0o500)
+        path.chmod(0o500)
         return command
     if not shutil.which("unshare"):
         pytest.skip("root, and no unshare for a read-only mount")
-    mount = "mount --bind results results && mount -o remount,bind,ro results"
+    where = shlex.quote(str(path))
+    mount = f"mount --bind {where} {where} && mount -o remount,bind,ro {where} && cd {shlex.quote(str(root))}"
     return ["unshare", "-m", "sh", "-c", f"{mount} && exec {shlex.join(command)}"]
 
 
@@ -411,4 +413,35 @@ def test_a_results_path_that_cannot_be_made_stops_the_run_with_one_line(tmp_path
     assert result.returncode == 1 and lines == [
         "allanflow: cannot write results/ (not a folder): the run writes every output there; make it writable, "
         "or run in a copy of the project"
+    ], lines
+
+
+def test_a_read_only_project_stops_the_run_with_one_line(tmp_path):
+    import subprocess
+
+    root = project(tmp_path)
+    probe = subprocess.run(read_only_command(root, ["touch", "probe"], folder="."), cwd=root, capture_output=True)
+    if probe.returncode == 0 or b"Operation not permitted" in probe.stderr or b"permission denied" in probe.stderr:
+        pytest.skip("no way to make the project read-only here")
+    result = subprocess.run(
+        read_only_command(root, ["snakemake", "--cores", "2"], folder="."),
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    # Snakemake's own word first: it cannot set up its log file there either
+    lines = [
+        line
+        for line in (result.stdout + result.stderr).splitlines()
+        if not line.startswith(("Using ", "Failed to setup log file: "))
+    ]
+    assert result.returncode == 1
+    reasons = ("Read-only file system", "Permission denied")
+    assert lines in [
+        [
+            f"allanflow: cannot write .snakemake/ in {root.resolve()} ({reason}): a run keeps its state there; "
+            "make the project folder writable, or run in a copy of the project"
+        ]
+        for reason in reasons
     ], lines

@@ -251,3 +251,32 @@ def test_a_local_run_wakes_its_scheduler_only_when_a_job_ends(built, tmp_path):
     jobs = result.stderr.count("\nrule ") + result.stderr.count("\nlocalrule ")
     passes = result.stderr.count("Ready jobs:")
     assert jobs >= 9 and passes <= jobs + 2, (jobs, passes)
+
+
+@pytest.mark.slow
+def test_a_package_edited_while_a_run_is_under_way_leaves_no_result_of_the_edited_code(built, tmp_path, repo):
+    # the DAG (and every job's recorded params) holds the digest of the code at the start; the edit lands
+    # after that, before any job runs: each job must fail rather than write results under the old digest,
+    # so that once the edit is reverted a rerun recomputes them (and equals a fresh run)
+    root = tmp_path / "project"
+    shutil.copytree(built, root, symlinks=True, ignore=shutil.ignore_patterns("results", ".snakemake"))
+    package = tmp_path / "site" / "allanflow"
+    shutil.copytree(repo / "workflow" / "allanflow", package, ignore=shutil.ignore_patterns("__pycache__"))
+    snakefile = (root / "Snakefile").read_text()
+    plots = package / "report" / "plots.py"
+    with open(root / "Snakefile", "a") as edit_after_the_dag:
+        edit_after_the_dag.write(f"\nopen({str(plots)!r}, 'a').write('\\nPNG_COMPRESS_LEVEL = 4\\n')\n")
+    env = dict(os.environ, PYTHONPATH=str(package.parent))
+    edited = subprocess.run(["snakemake", "--cores", "2"], cwd=root, env=env, capture_output=True, text=True)
+    assert edited.returncode != 0, edited.stderr[-2000:]
+    log = (root / "results" / "logs" / "ingest" / "m1.log").read_text()
+    assert "the allanflow package changed while this run was under way" in log, log
+    assert not list((root / "results").glob("*/report.html"))
+    (root / "Snakefile").write_text(snakefile)
+    shutil.copy(repo / "workflow" / "allanflow" / "report" / "plots.py", plots)
+    rerun = subprocess.run(["snakemake", "--cores", "2"], cwd=root, env=env, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    for session in ("m1", "m2", "b1"):
+        for name in SESSION_FILES:
+            fresh, again = built / "results" / session / name, root / "results" / session / name
+            assert again.read_bytes() == fresh.read_bytes(), (session, name)

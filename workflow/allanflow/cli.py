@@ -331,6 +331,34 @@ def fault_summary(err: Exception, stage: str) -> str:
     return "failed (traceback above); not a problem of the input"
 
 
+# what a library's panic says when the machine refused it a resource, and what to do then
+RESOURCE_PANICS = {
+    "too many open files": "the job's open files reached its limit: raise it (ulimit -n)",
+    "toomanyopenfiles": "the job's open files reached its limit: raise it (ulimit -n)",
+    "spawn": "the machine refused the job a thread: raise its limits (ulimit -u, -v) or run fewer jobs side by side",
+}
+
+
+def is_library_panic(err: BaseException) -> bool:
+    """Whether ``err`` is a Rust library's panic (pyo3's PanicException, as polars raises it), which is a
+    BaseException, so that ``except Exception`` lets it through."""
+    return type(err).__name__ == "PanicException"
+
+
+def panic_summary(err: BaseException, stage: str) -> str:
+    """One line for a library's panic: the limit the machine held the job to, when it was refused a
+    resource, else a fault with its traceback."""
+    message = " ".join(str(err).split())[:200]
+    lowered = message.lower()
+    for words, advice in RESOURCE_PANICS.items():
+        if words in lowered:
+            return f"{advice} ({message})"
+    if "memory" in lowered or "alloc" in lowered:
+        return f"out of memory ({message}); {memory_budget(stage)}"
+    traceback.print_exception(err)
+    return f"a library failed ({message}; traceback above); not a problem of the input"
+
+
 def memory_budget(stage: str, profile: str = "profiles/default/config.yaml") -> str:
     """What the run gives ``stage`` in memory: its mem_mb in the workflow profile the job runs under
     (the project's own; ``--set-resources`` on the command line overrides it), and what helps: a cap of
@@ -387,6 +415,12 @@ def parser() -> argparse.ArgumentParser:
         for arg, arg_help in args:
             kind = _json_arg if arg == "settings" else str
             s.add_argument(f"--{arg}", required=True, type=kind, metavar=arg.upper(), help=arg_help)
+        s.add_argument(
+            "--code",
+            metavar="SHA256",
+            help="the package's digest the run started with (the workflow gives it): the stage fails, writing "
+            "nothing, when the code it runs is other code",
+        )
         return s
 
     settings = ("settings", SETTINGS_HELP)
@@ -559,6 +593,13 @@ def main(argv: list[str] | None = None, forward: bool = True) -> int:
     from allanflow.errors import ConfigError, InputError
 
     try:
+        if getattr(args, "code", None):
+            from allanflow.runtime.package_digest import code_mismatch
+
+            mismatch = code_mismatch(args.code)
+            if mismatch:
+                print(f"allanflow {args.command}: {mismatch}", file=sys.stderr)
+                return 1
         code = args.func(args)
     except ConfigError as err:
         remove_partials(args)
@@ -582,9 +623,12 @@ def main(argv: list[str] | None = None, forward: bool = True) -> int:
         traceback.print_exc()
         print(f"allanflow {args.command}: {fault_summary(err, args.command)}", file=sys.stderr)
         return 1
-    except BaseException:  # interrupted (Ctrl-C, SIGTERM from Snakemake): leave nothing half-written
+    except BaseException as err:  # interrupted (Ctrl-C, SIGTERM from Snakemake): leave nothing half-written
         remove_partials(args)
-        raise
+        if not is_library_panic(err):
+            raise
+        print(f"allanflow {args.command}: {panic_summary(err, args.command)}", file=sys.stderr)
+        return 1
     return code or 0
 
 

@@ -18,5 +18,5 @@ rule allan:
         settings=settings_for("allan"),
         code=CODE,
     shell:
-        "allanflow allan --trimmed={input.trimmed:q} --qc={input.qc:q} --settings={params.settings:q}"
+        "allanflow allan --code={params.code} --trimmed={input.trimmed:q} --qc={input.qc:q} --settings={params.settings:q}"
         " --out={output.allan:q} --kinds-out {output.kinds:q} --threads={threads} 2> {log:q}"

@@ -15,5 +15,5 @@ rule checks:
         settings=settings_for("checks"),
         code=CODE,
     shell:
-        "allanflow checks --samples={input.samples:q} --settings={params.settings:q}"
+        "allanflow checks --code={params.code} --samples={input.samples:q} --settings={params.settings:q}"
         " --out={output.checks:q} 2> {log:q}"

@@ -7,6 +7,7 @@ import sys
 
 from allanflow.runtime.config import ConfigError, resolved, stage_settings, validate
 from allanflow.export.estimators import FILES as EXPORT_FILES
+from allanflow.runtime.package_digest import package_digest
 
 # a project as `allanflow init` makes it has no session yet: say what comes next
 if not config.get("sessions"):
@@ -50,30 +51,7 @@ def check_results_folder(folder="results"):
 check_results_folder()
 
 
-PACKAGE_SUFFIXES = {".py", ".j2", ".css", ".yaml", ".csv", ".json", ".smk", ".rst"}
-
-
-def package_digest():
-    """SHA-256 of the installed allanflow package's files (code, templates, schema, tables): every
-    stage's params hold it, so results made by other code (an upgrade, an edit) are rerun by Snakemake's
-    params trigger instead of being kept as if this code had made them."""
-    import hashlib
-    from pathlib import Path
-
-    import allanflow
-
-    root = Path(allanflow.__file__).parent
-    digest = hashlib.sha256()
-    for path in sorted(root.rglob("*")):
-        # the package's own kinds of file only: an editor's swap or backup file changes no result
-        if path.is_file() and (
-            path.suffix in PACKAGE_SUFFIXES or path.name == "Snakefile"
-        ):
-            digest.update(path.relative_to(root).as_posix().encode() + b"\0")
-            digest.update(path.read_bytes())
-    return digest.hexdigest()
-
-
+# the code version every stage's params hold and its command is given (allanflow.runtime.package_digest)
 CODE = package_digest()
 CONFIG = resolved(config)  # the schema's defaults, applied once
 SESSIONS = sorted(CONFIG["sessions"])

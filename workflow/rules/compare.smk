@@ -47,4 +47,4 @@ rule compare:
     params:
         code=CODE,
     shell:
-        "allanflow compare --inputs={input.inputs:q} --html={output.html:q} --csv={output.csv:q} 2> {log:q}"
+        "allanflow compare --code={params.code} --inputs={input.inputs:q} --html={output.html:q} --csv={output.csv:q} 2> {log:q}"

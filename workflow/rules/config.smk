@@ -13,8 +13,16 @@ def clear_stale_locks():
     as long as its process lives (the kernel drops it however the process ends, and jobs do not inherit
     it): when it can be taken, no run is alive in this folder and Snakemake's locks are stale.
     """
-    Path(".snakemake").mkdir(exist_ok=True)
-    handle = open(".snakemake/allanflow.run", "a")
+    try:
+        Path(".snakemake").mkdir(exist_ok=True)
+        handle = open(".snakemake/allanflow.run", "a")
+    except OSError as err:  # Snakemake keeps its own state there: no run can start
+        print(
+            f"allanflow: cannot write .snakemake/ in {Path.cwd()} ({err.strerror}): a run keeps its state "
+            "there; make the project folder writable, or run in a copy of the project",
+            file=sys.stderr,
+        )
+        sys.exit(1)
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:  # another run is alive: its locks are real

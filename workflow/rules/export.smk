@@ -21,5 +21,5 @@ rule export:
         code=CODE,
         folder=lambda wildcards: f"results/{wildcards.session}",
     shell:
-        "allanflow export --noise={input.noise:q} --qc={input.qc:q} --settings={params.settings:q}"
+        "allanflow export --code={params.code} --noise={input.noise:q} --qc={input.qc:q} --settings={params.settings:q}"
         " --out-dir={params.folder:q} 2> {log:q}"

@@ -20,6 +20,6 @@ rule fit:
         settings=settings_for("fit"),
         code=CODE,
     shell:
-        "allanflow fit --allan={input.allan:q} --qc={input.qc:q} --settings={params.settings:q}"
+        "allanflow fit --code={params.code} --allan={input.allan:q} --qc={input.qc:q} --settings={params.settings:q}"
         " --trimmed={input.trimmed:q} --theo1={input.theo1:q}"
         " --noise={output.noise:q} 2> {log:q}"

@@ -16,5 +16,5 @@ rule ingest:
         settings=settings_for("ingest"),
         code=CODE,
     shell:
-        "allanflow ingest --raw={input.raw:q} --settings={params.settings:q}"
+        "allanflow ingest --code={params.code} --raw={input.raw:q} --settings={params.settings:q}"
         " --samples={output.samples:q} --rejects={output.rejects:q} 2> {log:q}"

@@ -24,6 +24,6 @@ rule report:
         settings=settings_for("report"),
         code=CODE,
     shell:
-        "allanflow report --settings={params.settings:q} --samples={input.samples:q}"
+        "allanflow report --code={params.code} --settings={params.settings:q} --samples={input.samples:q}"
         " --rejects={input.rejects:q} --qc={input.qc:q} --allan={input.allan:q}"
         " --noise={input.noise:q} --out={output.html:q} 2> {log:q}"

@@ -17,5 +17,5 @@ rule trim:
         settings=settings_for("trim"),
         code=CODE,
     shell:
-        "allanflow trim --samples={input.samples:q} --checks={input.checks:q}"
+        "allanflow trim --code={params.code} --samples={input.samples:q} --checks={input.checks:q}"
         " --settings={params.settings:q} --trimmed={output.trimmed:q} --qc={output.qc:q} 2> {log:q}"

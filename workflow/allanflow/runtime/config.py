@@ -54,6 +54,8 @@ def read_yaml(path: str | Path) -> dict:
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
         first = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ConfigError(f"{path}: cannot read the config ({first})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: cannot read the config (nested too deeply for a config)") from None
     if node is None:
         raise ConfigError(f"{path}: the config is empty")
     _check_nodes(node, path)
@@ -136,6 +138,9 @@ def _one_line(error: jsonschema.ValidationError) -> str:
         words = [repr(w) for option in error.validator_value for w in option.get("enum", [option.get("const")]) if w]
         expected = " or ".join([_range(ranged[0].schema), *words])
         return f"config: {_key_path(error)}: {error.instance!r} is out of range, expected {expected}"
+    if error.validator in ("oneOf", "anyOf"):  # none of the alternatives: name them
+        expected = " or ".join(_expected(option) for option in error.validator_value)
+        return f"config: {_key_path(error)}: {_yaml_text(error.instance)} is not valid, expected {expected}"
     if error.validator == "type" and _numeric_text(error.instance):
         return (
             f"config: {_key_path(error)}: {error.instance!r} is text to YAML, which reads an exponent as a "
@@ -146,6 +151,26 @@ def _one_line(error: jsonschema.ValidationError) -> str:
 
 
 RANGE_KEYWORDS = ("minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum")
+TYPE_NAMES = {"string": "a text", "array": "a list", "object": "a mapping", "boolean": "true or false"}
+
+
+def _expected(option: dict) -> str:
+    """What one alternative of a oneOf/anyOf accepts, in words: "one of 'octave', 'decade', 'all'",
+    "an integer in [1, 100]", "'auto'"."""
+    if "enum" in option:
+        return "one of " + ", ".join(map(repr, option["enum"]))
+    if "const" in option:
+        return repr(option["const"])
+    if option.get("type") in ("number", "integer"):
+        return _range(option)
+    return TYPE_NAMES.get(option.get("type"), "another form")
+
+
+def _yaml_text(value) -> str:
+    """A config value as YAML writes it (true, null, 3), shortened; other values as Python shows them."""
+    if isinstance(value, bool) or value is None:
+        return {True: "true", False: "false", None: "null"}[value]
+    return repr(value)[:80]
 
 
 def _range(node: dict) -> str:
