@@ -407,7 +407,7 @@ class _Assembler:
         self.previous_line: bytes | None = None  # stripped text of the last sample of the previous chunk
         self.counts = {"n_lines": 0, "n_recognised": 0, "n_samples": 0, "n_rejects": 0, "n_data_lines": 0}
         self.first_reject: tuple[int, str] | None = None
-        self.events: dict[str, list] = {"wraps": [], "resets": [], "backwards": [], "repeats": []}
+        self.events: dict[str, list] = {"wraps": [], "resets": [], "backwards": [], "repeats": [], "spikes": []}
         self.steps: list[tuple[float, int]] = []  # (median step in s, count) per chunk
         self.t_first: float | None = None
         self.t_last: float | None = None
@@ -431,6 +431,8 @@ class _Assembler:
             rejects.add(int(kept[i]), "time went backwards")
         for i in events["repeats"]:
             rejects.add(int(kept[i]), "repeated timestamp")
+        for i, reason in events["spikes"]:
+            rejects.add(int(kept[i]), reason)
         samples = self._samples(parsed, t, kept, keep)
         lines, reasons = rejects.sorted()
         self._account(store, len(recognised) + parsed.recognised, samples, lines, reasons, kept, events)
@@ -516,6 +518,7 @@ class _Assembler:
         self.events["resets"] += [{"line": int(line[i])} for i in events["resets"]]
         self.events["backwards"] += [int(line[i]) for i in events["backwards"]]
         self.events["repeats"] += [int(line[i]) for i in events["repeats"]]
+        self.events["spikes"] += [int(line[i]) for i, _ in events["spikes"]]
         if samples.height:
             # the median step of the chunk's first RATE_STEPS steps (plenty for a rate, and cheap)
             t = samples["t"].head(RATE_STEPS + 1).to_numpy()
@@ -535,7 +538,7 @@ class _Assembler:
         n, n_rejects = counts["n_data_lines"], counts["n_rejects"]
         if n == 0:
             raise IngestError(f"{path}: no data line could be read ({n_rejects} rejected lines)")
-        unparsed = n_rejects - len(self.events["backwards"]) - len(self.events["repeats"])
+        unparsed = n_rejects - sum(len(self.events[kind]) for kind in ("backwards", "repeats", "spikes"))
         if n < unparsed:
             line, reason = self.first_reject
             raise IngestError(

@@ -55,9 +55,39 @@ class TimeBase:
         after = set(reset_after) | ({-1} if self.reset_pending else set())
         self.reset_pending = n - 1 in after  # after this chunk's last sample: applies to the next one's first
         resets = np.asarray(sorted(after), dtype=np.int64)
-        unwrapped, keep, events = self._unwrap(counts, steps, resets)
+        _, last, _, started = self._state
+        spike, jump, at_start = isolated_stamps(counts, self.nominal or 1.0, resets, last, started)
+        if spike.any():
+            unwrapped, keep, events = self._unwrap_around(counts, spike, resets)
+            events["spikes"] = [
+                (int(i), spike_reason(jump[i] * self.time_unit_s, bool(at_start[i]))) for i in np.flatnonzero(spike)
+            ]
+        else:
+            unwrapped, keep, events = self._unwrap(counts, steps, resets)
         self.n_seen += n
         return unwrapped * self.time_unit_s, keep, events
+
+    def _unwrap_around(
+        self, counts: np.ndarray, spike: np.ndarray, resets: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, dict]:
+        """:meth:`_unwrap` of the chunk without its isolated bad stamps, which are dropped (NaN, not kept)."""
+        good = np.flatnonzero(~spike)
+        # a reset starts at a sample never judged a bad stamp: its place among the good ones
+        local_resets = np.searchsorted(good, resets + 1) - 1
+        part = counts[good]
+        unwrapped, kept, events = self._unwrap(part, self._steps(part), local_resets)
+        out = np.full(counts.size, np.nan)
+        out[good] = unwrapped
+        keep = np.zeros(counts.size, dtype=bool)
+        keep[good] = kept
+        events = {
+            "wraps": [(int(good[i]), b) for i, b in events["wraps"]],
+            **{
+                kind: good[np.asarray(events[kind], dtype=np.int64)].tolist()
+                for kind in ("backwards", "repeats", "resets")
+            },
+        }
+        return out, keep, events
 
     def _steps(self, counts: np.ndarray) -> np.ndarray:
         """Steps between consecutive counts, the first from the previous chunk's last count."""
@@ -79,6 +109,7 @@ class TimeBase:
             "backwards": np.flatnonzero(flags == FLAG_BACKWARDS).tolist(),
             "repeats": np.flatnonzero(flags == FLAG_REPEAT).tolist(),
             "resets": np.flatnonzero(flags == FLAG_RESET).tolist(),
+            "spikes": [],
         }
         keep = (flags != FLAG_BACKWARDS) & (flags != FLAG_REPEAT)
         return unwrapped, keep, events
@@ -205,8 +236,100 @@ def _unwrap_all_kept(counts, nominal, reset_after, offset, last, origin, started
 
 
 def no_events() -> dict[str, list]:
-    """The events of a chunk without any: wraps as (index, bits), the others as indices."""
-    return {"wraps": [], "backwards": [], "repeats": [], "resets": []}
+    """The events of a chunk without any: wraps as (index, bits), spikes as (index, reason), the others
+    as indices."""
+    return {"wraps": [], "backwards": [], "repeats": [], "resets": [], "spikes": []}
+
+
+# --- isolated bad stamps -------------------------------------------------------------------------
+
+MAX_SPIKE_RUN = 4  # consecutive bad stamps that still count as isolated ("a few in a row")
+IN_LINE_STEPS = 10  # nominal steps per interval within which a stamp follows its neighbours' trend
+
+
+def isolated_stamps(
+    counts: np.ndarray, nominal: float, resets: np.ndarray, last: float, started: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which stamps of a chunk are isolated bad stamps: out of line with both neighbours' trend while
+    those neighbours agree with each other.
+
+    A run of ``m`` (1 to :data:`MAX_SPIKE_RUN`) consecutive stamps is isolated when the stamps ``a``
+    before it and ``b`` after it agree, ``0 < b - a <= L`` with ``L = (m + 1) * IN_LINE_STEPS * nominal``
+    (the allowance of the ``m + 1`` intervals between them), while every stamp of the run is more than
+    ``L`` ahead of ``a`` (time jumps ahead and back). ``a`` is the previous chunk's last kept stamp for a
+    run that opens a chunk. At the start of the record (nothing before it), a run of ``m`` is isolated
+    when the two stamps after it agree (``0 < step <= IN_LINE_STEPS * nominal``) and every stamp of the
+    run is more than ``L`` away from the first of them, either way; the smallest such ``m`` is taken.
+    No run holds or ends at the first sample of a reset. A single stamp far behind (time jumps back and
+    ahead) needs none of this: it is a step back, dropped on its own. The last stamps of a chunk have no
+    stamp after them in it and are judged as steps (a jump there is kept as a gap).
+
+    Parameters
+    ----------
+    counts : numpy.ndarray
+        The chunk's raw stamps, in counter units (float64).
+    nominal : float
+        The nominal step, in counter units.
+    resets : numpy.ndarray
+        Sorted indices after which the device reset (-1: before the chunk's first sample).
+    last : float
+        The previous chunk's last kept stamp (counter units); ignored unless ``started``.
+    started : bool
+        Whether a stamp came before this chunk.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        Per stamp: whether it is an isolated bad stamp; its distance (counter units) from the stamp it is
+        judged against (``a`` in the record, ``b`` at its start); whether it was judged at the start.
+    """
+    n = counts.size
+    spike, jump, at_start = np.zeros(n, dtype=bool), np.zeros(n), np.zeros(n, dtype=bool)
+    starts = np.zeros(n + 1, dtype=bool)  # the first sample of each reset
+    starts[np.clip(resets + 1, 0, n)] = True
+    before = np.concatenate(([last if started else np.nan], counts[:-1]))  # the stamp before each
+    back = np.flatnonzero(np.diff(counts) < 0) + 1  # b of any run: a run's last stamp is above it
+    for m in range(1, MAX_SPIKE_RUN + 1):
+        ends = back[back >= m]
+        first = ends - m
+        a, b = before[first], counts[ends]
+        limit = (m + 1) * IN_LINE_STEPS * nominal
+        lowest = np.min([counts[first + k] for k in range(m)], axis=0) if ends.size else b
+        hit = (b - a > 0) & (b - a <= limit) & (lowest - a > limit)
+        for k in range(m + 1):
+            hit &= ~starts[first + k]
+        for i, a_i in zip(first[hit], a[hit]):
+            run = slice(i, i + m)
+            fresh = ~spike[run]
+            jump[run][fresh] = counts[run][fresh] - a_i
+            spike[run] = True
+    if not started:
+        _isolated_at_start(counts, nominal, starts, spike, jump, at_start)
+    return spike, jump, at_start
+
+
+def _isolated_at_start(counts, nominal, starts, spike, jump, at_start) -> None:
+    """:func:`isolated_stamps`' rule for the record's first stamps, marked in place."""
+    for m in range(1, MAX_SPIKE_RUN + 1):
+        if counts.size < m + 2 or starts[: m + 2].any():
+            return
+        b, after = float(counts[m]), float(counts[m + 1])
+        limit = (m + 1) * IN_LINE_STEPS * nominal
+        if 0 < after - b <= IN_LINE_STEPS * nominal and np.all(np.abs(counts[:m] - b) > limit):
+            fresh = ~spike[:m]
+            jump[:m][fresh] = counts[:m][fresh] - b
+            at_start[:m][fresh] = True
+            spike[:m] = True
+            return
+
+
+def spike_reason(jump_s: float, at_start: bool) -> str:
+    """A reject's reason for an isolated bad stamp ``jump_s`` seconds from the stamp it is judged against."""
+    size = f"{abs(jump_s):,.6g} s"
+    if at_start:
+        way = "ahead of" if jump_s > 0 else "behind"
+        return f"first stamps: {size} {way} the ones after, which agree: an isolated bad stamp"
+    return f"time jumps ahead by {size} and back: an isolated bad stamp"
 
 
 # --- host-stamped serial logs that arrive in USB bursts -------------------------------------------
