@@ -136,3 +136,60 @@ def test_host_stamps_glued_to_the_first_field_are_read_in_one_go(monkeypatch):
     parsed = parse_table(LineStore("\n".join(rows).encode()), 0, STAMPED_CSV)
     assert parsed.lines.tolist() == [1, 2, 3, 4, 5]
     assert np.asarray(parsed.cols["host_t"]).tolist() == [1710806390.0 + 0.25 * i for i in range(5)]
+
+
+def spiked_rows(n: int, spikes: list[tuple[int, int, int]]) -> list[int]:
+    """Millisecond stamps every 10 ms from 1000, with runs of ``(where, how many, by)`` bad stamps."""
+    stamps = [1000 + 10 * i for i in range(n)]
+    for where, run, by in spikes:
+        for k in range(where, min(where + run, n)):
+            stamps[k] = max(0, stamps[k] + by)
+    return stamps
+
+
+SPIKES = st.lists(
+    st.tuples(
+        st.one_of(st.integers(0, 2), st.integers(0, 59), st.integers(57, 59)),  # start, anywhere, end
+        st.integers(1, 5),
+        st.sampled_from([99_999_000, 2_000_000, -900, -5_000, 400]),  # ahead or behind, far or near
+    ),
+    max_size=3,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(spikes=SPIKES, shape=st.sampled_from(["numbers", "mpu6050-serial"]))
+def test_isolated_bad_stamps_are_judged_alike_vectorised_and_line_by_line(tmp_path_factory, spikes, shape):
+    """Spikes ahead and behind, single and a few in a row, at the start, middle and end: the stage reads
+    the same samples (to the bit) and the same rejects through the vectorised reader as line by line."""
+    import pytest
+    from allanflow.ingest import raw_logs
+
+    stamps = spiked_rows(60, spikes)
+    if shape == "numbers":
+        text = "\n".join(f"{t} {i} 0 16384 -1.5e2 +.5 7." for i, t in enumerate(stamps))
+    else:
+        text = "\n".join([MPU_HEADER, *(f"{i},{t},10,{i},-3,16384,-1000,1,2,131" for i, t in enumerate(stamps))])
+    path = tmp_path_factory.mktemp("spikes") / "s.log"
+    path.write_text(text + "\n")
+    sensor = {"format": "mpu6050-serial", "accel_range_g": 2, "gyro_range_dps": 250}
+
+    def read():
+        try:
+            result = raw_logs.ingest(path, sensor)
+        except raw_logs.IngestError as err:
+            return str(err)
+        return result.samples, result.rejects, result.meta["discontinuities"]
+
+    fast = read()
+    with pytest.MonkeyPatch.context() as patch:
+
+        def one_by_one(store, first, layout):
+            return parse_lines(store, range(first, len(store)), layout)
+
+        patch.setattr(raw_logs, "parse_table", one_by_one)
+        slow = read()
+    if isinstance(fast, str):
+        assert fast == slow
+        return
+    assert fast[0].equals(slow[0]) and fast[1:] == slow[1:]

@@ -209,3 +209,38 @@ def test_time_base_in_two_chunks_keeps_every_stamp_but_the_bad_ones_in_order(ste
         assert all("isolated bad stamp" in reason for _, reason in events["spikes"])
     assert np.all(np.diff(times) > 0)
     assert len(kept) == counts.size
+
+
+def test_a_bad_stamp_closing_a_chunk_is_bridged_when_the_next_chunk_comes_back():
+    clock = timebase.TimeBase(1e-3, None)
+    t1, keep1, _ = clock.feed(np.array([0.0, 10, 20, 30, 99_999_000]), 5, [])
+    t2, keep2, events = clock.feed(np.array([50.0, 60, 70]), 3, [])
+    assert keep1.all() and keep2.all()
+    assert events["bridged"] == [(0, pytest.approx(99_998.97))] and events["resets"] == [0]
+    assert t2.tolist() == pytest.approx([99_999.01, 99_999.02, 99_999.03])
+
+
+def test_a_gap_closing_a_chunk_is_a_gap():
+    clock = timebase.TimeBase(1e-3, None)
+    clock.feed(np.array([0.0, 10, 20, 30, 5_000_000]), 5, [])
+    t2, keep2, events = clock.feed(np.array([5_000_010.0, 5_000_020]), 2, [])
+    assert keep2.all() and "bridged" not in events and events["resets"] == []
+    assert t2.tolist() == pytest.approx([5_000.01, 5_000.02])
+
+
+@pytest.mark.parametrize(("past_its_end", "bridged"), [(-20, False), (0, True), (10, True), (25, False)])
+def test_every_line_after_a_bad_stamp_is_read_whatever_the_chunking(tmp_path, monkeypatch, past_its_end, bridged):
+    """A piece of the file (CHUNK_BYTES) ending at the bad stamp's line: it was given out before the next
+    line could judge it, so it stays a sample, named in a warning, and the count is bridged after it."""
+    stamps = [str(1000 + 10 * i) for i in range(300)]
+    stamps[40] = "99999000"
+    text = numbers_text(stamps)[0]
+    monkeypatch.setattr("allanflow.ingest.lines.CHUNK_BYTES", len("\n".join(text.split("\n")[:41])) + 1 + past_its_end)
+    result = read(tmp_path, "c.log", text, MPU)
+    assert np.all(np.diff(result.samples["t"].to_numpy()) > 0)
+    if bridged:
+        assert result.samples.height == 300 and not result.rejects
+        assert result.meta["warnings"][0].startswith("line 41: time jumps ahead by 99,997.6 s at the end of a piece")
+        assert result.meta["discontinuities"]["resets"] == [{"line": 42}]
+    else:
+        assert result.samples.height == 299 and [r[0] for r in result.rejects] == [41]

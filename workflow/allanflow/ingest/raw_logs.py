@@ -404,6 +404,7 @@ class _Assembler:
             raise IngestError(f"{path}: no time column in the log and no rate_hz in the sensor config")
         self.accel_factor: float | None = None if meta.get("accel_unit_in") is None else 1.0
         self.lines_before = 0
+        self.last_line = 0  # the last data line so far (1-based, in the file)
         self.previous_line: bytes | None = None  # stripped text of the last sample of the previous chunk
         self.counts = {"n_lines": 0, "n_recognised": 0, "n_samples": 0, "n_rejects": 0, "n_data_lines": 0}
         self.first_reject: tuple[int, str] | None = None
@@ -433,6 +434,13 @@ class _Assembler:
             rejects.add(int(kept[i]), "repeated timestamp")
         for i, reason in events["spikes"]:
             rejects.add(int(kept[i]), reason)
+        for _, jump_s in events.get("bridged", []):
+            self.meta.setdefault("warnings", []).append(
+                f"line {self.last_line}: time jumps ahead by {jump_s:,.6g} s at the end of a piece of the file "
+                f"and back after it: an isolated bad stamp found too late, kept as a sample and bridged as a reset"
+            )
+        if kept.size:
+            self.last_line = int(kept[-1]) + self.lines_before
         samples = self._samples(parsed, t, kept, keep)
         lines, reasons = rejects.sorted()
         self._account(store, len(recognised) + parsed.recognised, samples, lines, reasons, kept, events)

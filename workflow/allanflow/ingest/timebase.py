@@ -29,6 +29,7 @@ class TimeBase:
         self.n_seen = 0
         self.nominal: float | None = None
         self.reset_pending = False
+        self.tail_jump: tuple[float, float, float] | None = None  # see tail_jump()
         self._state = (0.0, 0.0, 0.0, False)  # offset, last, origin, started
 
     @property
@@ -54,8 +55,11 @@ class TimeBase:
                 self.nominal = median(positive) if positive.size else 1.0
         after = set(reset_after) | ({-1} if self.reset_pending else set())
         self.reset_pending = n - 1 in after  # after this chunk's last sample: applies to the next one's first
-        resets = np.asarray(sorted(after), dtype=np.int64)
         _, last, _, started = self._state
+        bridged = self._bridges_a_tail_jump(counts, after)
+        if bridged is not None:
+            after.add(-1)
+        resets = np.asarray(sorted(after), dtype=np.int64)
         spike, jump, at_start = isolated_stamps(counts, self.nominal or 1.0, resets, last, started)
         if spike.any():
             unwrapped, keep, events = self._unwrap_around(counts, spike, resets)
@@ -64,8 +68,21 @@ class TimeBase:
             ]
         else:
             unwrapped, keep, events = self._unwrap(counts, steps, resets)
+        if bridged is not None:
+            events["bridged"] = [(0, bridged * self.time_unit_s)]
+        if n:
+            self.tail_jump = tail_jump(counts, keep, self.nominal or 1.0, resets)
         self.n_seen += n
         return unwrapped * self.time_unit_s, keep, events
+
+    def _bridges_a_tail_jump(self, counts: np.ndarray, after: set[int]) -> float | None:
+        """The jump (counter units) of the previous chunk's last stamps when this chunk's first stamp
+        comes back in line with the stamp before them: they were an isolated bad stamp found too late
+        (already given out as samples), so the count is bridged there as at a reset; else None."""
+        if self.tail_jump is None or not counts.size or -1 in after:
+            return None
+        before, limit, jump = self.tail_jump
+        return jump if 0 < counts[0] - before <= limit else None
 
     def _unwrap_around(
         self, counts: np.ndarray, spike: np.ndarray, resets: np.ndarray
@@ -321,6 +338,22 @@ def _isolated_at_start(counts, nominal, starts, spike, jump, at_start) -> None:
             at_start[:m][fresh] = True
             spike[:m] = True
             return
+
+
+def tail_jump(
+    counts: np.ndarray, keep: np.ndarray, nominal: float, resets: np.ndarray
+) -> tuple[float, float, float] | None:
+    """When a chunk ends in a run of kept stamps that jumps ahead (as an isolated bad stamp would, see
+    :func:`isolated_stamps`, but with no stamp after it in the chunk to judge it by): the stamp before the
+    run, the allowance for the next chunk's first stamp to agree with it, and the jump (counter units)."""
+    n = counts.size
+    for m in range(1, MAX_SPIKE_RUN + 1):
+        if n < m + 1 or not keep[n - m - 1 :].all() or np.any(resets + 1 >= n - m):
+            return None
+        before, limit = float(counts[n - m - 1]), (m + 2) * IN_LINE_STEPS * nominal
+        if np.min(counts[n - m :]) - before > limit:
+            return before, limit, float(counts[n - 1] - before)
+    return None
 
 
 def spike_reason(jump_s: float, at_start: bool) -> str:
