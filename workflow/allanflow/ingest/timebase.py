@@ -1,5 +1,6 @@
 """The time base of ingest: a log's timestamps (or the configured rate) turned into seconds from the first
-sample, chunk by chunk, with counter wraps unwrapped, device resets bridged and unusable stamps dropped.
+sample, chunk by chunk, with counter wraps unwrapped, device resets bridged, isolated bad stamps and
+other unusable stamps dropped.
 
 Part of the ingest subsystem (with :mod:`allanflow.ingest.raw_logs`, :mod:`allanflow.ingest.lines` and
 :mod:`allanflow.ingest.rosbag`). A clean chunk (every step forward, no reset) is shifted as a whole; a
@@ -20,8 +21,12 @@ class TimeBase:
 
     Counter wrap-around (8/16/32-bit millis()/micros()) is unwrapped; a sample whose time goes backwards
     (not a wrap) or repeats is dropped; a reset restarts the count, is bridged by one nominal interval
-    and recorded. Without a time column the config's ``rate_hz`` sets the time. The nominal interval is
-    the median positive step of the first chunk (the whole file when it fits one chunk).
+    and recorded. An isolated bad stamp (:func:`isolated_stamps`: a few stamps jumping ahead and back,
+    out of line with both neighbours, which agree) is dropped before any of this, so it costs its own
+    line only; one closing a chunk, already given out when the next chunk shows it was one, is bridged
+    there as a reset (event ``bridged``). Without a time column the config's ``rate_hz`` sets the time.
+    The nominal interval is the median positive step of the first chunk (the whole file when it fits one
+    chunk).
     """
 
     def __init__(self, time_unit_s: float | None, rate_hz: float | None) -> None:
