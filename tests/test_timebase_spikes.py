@@ -129,6 +129,16 @@ def reference_isolated(counts, nominal, reset_starts, last, started):
     n, steps = len(counts), timebase.IN_LINE_STEPS * nominal
     spike, jump, at_start = [False] * n, [0.0] * n, [False] * n
     for m in range(1, timebase.MAX_SPIKE_RUN + 1):
+        if started or n < m + 2 or any(k in reset_starts for k in range(m + 2)):
+            break
+        b, limit = counts[m], (m + 1) * steps
+        if 0 < counts[m + 1] - b <= steps and all(abs(counts[k] - b) > limit for k in range(m)):
+            for k in range(m):
+                if not spike[k]:
+                    jump[k], at_start[k] = counts[k] - b, True
+                spike[k] = True
+            break
+    for m in range(1, timebase.MAX_SPIKE_RUN + 1):
         for i in range(n - m):
             if i == 0 and not started:
                 continue
@@ -140,16 +150,6 @@ def reference_isolated(counts, nominal, reset_starts, last, started):
                 for k in range(i, i + m):
                     jump[k] = jump[k] if spike[k] else counts[k] - a
                     spike[k] = True
-    for m in range(1, timebase.MAX_SPIKE_RUN + 1):
-        if started or n < m + 2 or any(k in reset_starts for k in range(m + 2)):
-            break
-        b, limit = counts[m], (m + 1) * steps
-        if 0 < counts[m + 1] - b <= steps and all(abs(counts[k] - b) > limit for k in range(m)):
-            for k in range(m):
-                if not spike[k]:
-                    jump[k], at_start[k] = counts[k] - b, True
-                spike[k] = True
-            break
     return spike, jump, at_start
 
 

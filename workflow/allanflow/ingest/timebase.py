@@ -309,8 +309,12 @@ def isolated_stamps(
     spike, jump, at_start = np.zeros(n, dtype=bool), np.zeros(n), np.zeros(n, dtype=bool)
     starts = np.zeros(n + 1, dtype=bool)  # the first sample of each reset
     starts[np.clip(resets + 1, 0, n)] = True
+    back = np.flatnonzero(counts[1:] < counts[:-1]) + 1  # b of any run: a run's last stamp is above it
+    if not started:
+        _isolated_at_start(counts, nominal, starts, spike, jump, at_start)
+    if back.size == 0:  # the usual chunk: every step forward, so no run jumps ahead and back
+        return spike, jump, at_start
     before = np.concatenate(([last if started else np.nan], counts[:-1]))  # the stamp before each
-    back = np.flatnonzero(np.diff(counts) < 0) + 1  # b of any run: a run's last stamp is above it
     for m in range(1, MAX_SPIKE_RUN + 1):
         ends = back[back >= m]
         first = ends - m
@@ -325,8 +329,6 @@ def isolated_stamps(
             fresh = ~spike[run]
             jump[run][fresh] = counts[run][fresh] - a_i
             spike[run] = True
-    if not started:
-        _isolated_at_start(counts, nominal, starts, spike, jump, at_start)
     return spike, jump, at_start
 
 
