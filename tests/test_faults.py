@@ -46,6 +46,18 @@ def test_a_utf16_log_without_a_bom_is_named_as_such(tmp_path):
     )
 
 
+def test_a_file_of_nul_bytes_is_named_as_such(tmp_path):
+    path = tmp_path / "zeros.log"
+    with open(path, "wb") as zeros:
+        zeros.truncate(1 << 20)  # allocated, never written
+    with pytest.raises(IngestError) as err:
+        ingest(path, MPU)
+    assert str(err.value) == (
+        f"{path}: binary file, expected a text log (mpu6050-serial); it holds only NUL bytes (zeros), as a file "
+        "allocated but never written does"
+    )
+
+
 def test_a_lone_surrogate_in_utf16_is_a_reject_not_a_fault(tmp_path):
     data = ("\ufeff" + TEXT).encode("utf-16-le")
     inside = data.index("5,50,".encode("utf-16-le")) + 4  # within the time stamp of sample 5

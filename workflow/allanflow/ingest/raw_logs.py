@@ -369,7 +369,9 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
 
 def _wide_text_hint(sample: bytes) -> str:
     """What a file of NUL bytes between characters is: UTF-16 or UTF-32 written without a byte-order mark
-    (a file with one is read)."""
+    (a file with one is read), or nothing but NULs (a file allocated and never written, as after a crash)."""
+    if sample and not sample.strip(b"\0"):
+        return "; it holds only NUL bytes (zeros), as a file allocated but never written does"
     for width, name in ((4, "UTF-32"), (2, "UTF-16")):
         body = sample[: len(sample) // width * width]
         units = [body[k::width] for k in range(width)]

@@ -157,13 +157,14 @@ def sampling_checks(t: np.ndarray, meta: dict, sensor: dict, policy: Policy) -> 
     out.append(check("gaps", "warn" if gaps.any() else "pass", int(gaps.sum()), detail))
     disc = meta.get("discontinuities", {})
     n_back, n_rep = len(disc.get("backwards", [])), len(disc.get("repeats", []))
+    n_spike = len(disc.get("spikes", []))
     n_wrap, n_reset = len(disc.get("wraps", [])), len(disc.get("resets", []))
-    status = "warn" if (n_back or n_reset or n_rep) else "pass"
+    status = "warn" if (n_back or n_reset or n_rep or n_spike) else "pass"
     detail = (
-        f"{n_back} backwards, {n_rep} repeated timestamps (rejected); {n_wrap} counter wraps repaired; "
-        f"{n_reset} device resets"
+        f"{n_back} backwards, {n_rep} repeated, {n_spike} isolated bad timestamps (rejected); {n_wrap} counter "
+        f"wraps repaired; {n_reset} device resets"
     )
-    out.append(check("time_order", status, n_back + n_rep + n_reset, detail))
+    out.append(check("time_order", status, n_back + n_rep + n_spike + n_reset, detail))
     return out, gaps, nominal
 
 
