@@ -5,6 +5,7 @@ removes what killed runs left, and a job killed from outside takes its child wit
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import resource
@@ -203,10 +204,21 @@ def test_a_job_with_an_address_space_limit_runs_in_its_own_process(served, tmp_p
     assert added == ["export\t\trefused: RLIMIT_AS differs from the worker's (a fork cannot take it on)"]
 
 
-@pytest.mark.parametrize("name", ["PYTHONPATH", "PYTHONIOENCODING", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS"])
+STARTUP_VALUES = {
+    "PYTHONPATH": "elsewhere",
+    "PYTHONIOENCODING": "latin-1",
+    "OMP_NUM_THREADS": "2",
+    "NUMBA_NUM_THREADS": "2",
+    "LD_PRELOAD": "libm.so.6",  # a library the interpreter loads anyway: the job's own process runs as ever
+    "GLIBC_TUNABLES": "glibc.malloc.arena_max=2",
+    "MALLOC_ARENA_MAX": "2",
+}
+
+
+@pytest.mark.parametrize("name", list(STARTUP_VALUES))
 def test_a_job_with_other_start_up_variables_runs_in_its_own_process(served, tmp_path, name):
     path, *_ = served
-    value = {"PYTHONPATH": str(tmp_path / "elsewhere"), "PYTHONIOENCODING": "latin-1"}.get(name, "2")
+    value = str(tmp_path / STARTUP_VALUES[name]) if name == "PYTHONPATH" else STARTUP_VALUES[name]
     job, err, added = served_once(served, tmp_path, "env", path, extra_env={name: value})
     assert job.returncode == 0, err
     assert added == [f"export\t\trefused: variables read at start-up differ: {name}"]
@@ -384,3 +396,208 @@ def test_a_worker_folder_of_a_run_on_another_node_is_never_removed(tmp_path):
         (folder / "run.pid").write_text(str(gone.pid))  # a shared temporary folder: a pid of its node
     assert worker.remove_stale_folders(str(tmp_path)) == [str(here)]
     assert elsewhere.is_dir()
+
+
+OTHER_UID = 65534  # nobody
+needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="makes files and processes of another user")
+
+
+def no_worker_with_temporary_folder(folder, tmp_path, monkeypatch) -> str:
+    """With ``folder`` as the temporary folder (and no XDG_RUNTIME_DIR): asserts that no worker starts
+    there and nothing is made in it; returns the worker log's line saying why."""
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setenv("TMPDIR", str(folder))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    before = sorted(folder.iterdir())
+    assert worker.socket_base() is None
+    log = tmp_path / "logs" / "worker.log"
+    assert worker.start(str(log)) is None and sorted(folder.iterdir()) == before
+    (line,) = log_lines(log)
+    assert line.startswith("worker\t\trefused: no folder for its socket that other users cannot replace (")
+    return line
+
+
+def test_a_group_writable_temporary_folder_without_the_sticky_bit_gets_no_worker(tmp_path, monkeypatch):
+    shared = tmp_path / "group"
+    shared.mkdir()
+    shared.chmod(0o2770)  # shared by a group (setgid), whose members could rename this user's folder
+    line = no_worker_with_temporary_folder(shared, tmp_path, monkeypatch)
+    assert f"{shared} is writable by other users without the sticky bit" in line
+
+
+def test_a_private_folder_inside_a_group_writable_one_gets_no_worker(tmp_path, monkeypatch):
+    shared = tmp_path / "group"
+    shared.mkdir()
+    shared.chmod(0o2770)
+    inner = shared / "mine"
+    inner.mkdir(mode=0o700)  # private, but a member of the group could rename it and put another there
+    line = no_worker_with_temporary_folder(inner, tmp_path, monkeypatch)
+    assert f"{shared} is writable by other users without the sticky bit" in line
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(inner))  # not the runtime folder either
+    assert worker.socket_base() is None
+
+
+@needs_root
+@pytest.mark.parametrize("mode", [0o1777, 0o755])
+def test_a_temporary_folder_of_another_user_gets_no_worker(tmp_path, monkeypatch, mode):
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    theirs.chmod(mode)
+    os.chown(theirs, OTHER_UID, OTHER_UID)  # its owner may remove or rename anything in it, sticky or not
+    line = no_worker_with_temporary_folder(theirs, tmp_path, monkeypatch)
+    assert f"{theirs} belongs to another user (uid {OTHER_UID})" in line
+
+
+def test_a_sticky_temporary_folder_of_root_or_this_user_is_used(tmp_path, monkeypatch):
+    shared = tmp_path / "sticky"
+    shared.mkdir()
+    shared.chmod(0o1770)
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setenv("TMPDIR", str(shared))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    assert worker.replaceable_by(str(shared)) is None and worker.socket_base() == str(shared)
+
+
+def start_worker_process(socket_path, log, **kwargs) -> subprocess.Popen:
+    return subprocess.Popen(
+        ["allanflow", "worker", f"--socket={socket_path}", f"--log={log}"],
+        env={k: v for k, v in os.environ.items() if k != worker.ENV},
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kwargs,
+    )
+
+
+def test_the_workers_socket_is_0600_whatever_the_umask(tmp_path):
+    folder = tmp_path / "w"
+    folder.mkdir(mode=0o700)
+    path = folder / "socket"
+    process = start_worker_process(path, tmp_path / "worker.log", preexec_fn=lambda: os.umask(0))
+    try:
+        deadline = time.monotonic() + 60
+        while not path.exists() and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert path.is_socket() and path.stat().st_mode & 0o777 == 0o600
+    finally:
+        process.terminate()
+        process.wait(timeout=60)
+
+
+def folder_of_another_kind(tmp_path, kind: str):
+    folder = tmp_path / kind
+    if kind == "link":  # a symbolic link to a private folder of this user
+        (tmp_path / "target").mkdir(mode=0o700)
+        folder.symlink_to(tmp_path / "target")
+    else:
+        folder.mkdir(mode=0o700)
+        if kind == "open":
+            folder.chmod(0o755)
+        else:
+            os.chown(folder, OTHER_UID, OTHER_UID)
+    return folder
+
+
+@pytest.mark.parametrize("kind", ["open", "link", pytest.param("theirs", marks=needs_root)])
+def test_a_worker_serves_only_from_a_private_folder_of_its_own(tmp_path, kind):
+    folder = folder_of_another_kind(tmp_path, kind)
+    log = tmp_path / "worker.log"
+    process = start_worker_process(folder / "socket", log)
+    try:
+        _, err = process.communicate(timeout=60)  # a worker that serves runs until its parent ends
+    finally:
+        process.kill()
+    assert process.returncode == 0, err
+    assert not list(folder.iterdir())
+    assert log_lines(log) == [
+        f"worker\t\trefused: its folder {folder} is not a real folder of this user with mode 0700: "
+        "it serves no job, each runs in its own process"
+    ]
+
+
+def as_other_user(action) -> int:
+    """Fork a child that becomes user OTHER_UID and exits with ``action()``'s status (2 on an error)."""
+    pid = os.fork()
+    if pid == 0:
+        code = 2
+        try:
+            os.setgroups([])
+            os.setresgid(OTHER_UID, OTHER_UID, OTHER_UID)
+            os.setresuid(OTHER_UID, OTHER_UID, OTHER_UID)
+            code = action()
+        finally:
+            os._exit(code)
+    return pid
+
+
+def exit_status(pid: int) -> int:
+    return os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+
+
+@needs_root
+def test_a_connection_of_another_user_is_closed_and_nothing_is_served(tmp_path, monkeypatch):
+    own = worker.process_state()
+    warm = worker.Warm(worker.identity(), worker.startup_variables(os.environ), worker.code_version(), own)
+    monkeypatch.setattr(worker, "WARM", warm)
+    request = {"argv": ["export"], "identity": worker.identity(), **own}
+    assert worker.refusal(request, warm) is None  # a request the worker would serve from this user
+    address = f"\0allanflow-test-{os.getpid()}-{time.monotonic_ns()}"  # abstract: any user may connect
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(address)
+    listener.listen(1)
+
+    def connect_and_ask() -> int:
+        listener.close()
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+            sock.settimeout(30)
+            sock.connect(address)
+            try:
+                socket.send_fds(sock, [worker._frame(request)], [0, 1, 2])
+                answer = worker._read_frame(sock)
+            except ConnectionError:  # closed with the request unread
+                answer = None
+            return 0 if answer is None else 1
+
+    served = tmp_path / "served"
+    client = as_other_user(connect_and_ask)
+    running, log = {}, io.StringIO()
+    try:
+        worker._accept(listener, running, lambda argv: served.write_text("served") and 0, log)
+    finally:
+        listener.close()
+        assert exit_status(client) == 0
+    assert running == {} and not served.exists()
+    assert log.getvalue() == f"\t\trefused: a connection of another user (uid {OTHER_UID})\n"
+
+
+@needs_root
+def test_a_job_hands_nothing_to_a_socket_another_user_listens_on(tmp_path, monkeypatch):
+    folder = tmp_path / "w"
+    folder.mkdir(mode=0o700)
+    path = folder / "socket"
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(str(path))  # this user's socket in this user's private folder, listened on by another
+    ready_read, ready_write = os.pipe()
+    got_read, got_write = os.pipe()
+
+    def listen_and_count() -> int:
+        listener.listen(1)
+        os.write(ready_write, b"1")
+        listener.settimeout(30)
+        conn, _ = listener.accept()
+        os.write(got_write, str(len(conn.recv(1 << 20))).encode())
+        return 0
+
+    fake = as_other_user(listen_and_count)
+    try:
+        assert os.read(ready_read, 1) == b"1"
+        assert worker.private_socket(str(path))
+        monkeypatch.setenv(worker.ENV, str(path))
+        assert worker.forward(["export"]) is None  # the job runs itself
+    finally:
+        listener.close()
+        assert exit_status(fake) == 0
+    assert os.read(got_read, 64) == b"0"  # the job closed the connection without a byte of its request
+    for fd in (ready_read, ready_write, got_read, got_write):
+        os.close(fd)

@@ -21,14 +21,18 @@ it imports anything heavy. A served job is indistinguishable from its own proces
 job's arguments, working folder, environment, umask, resource limits and niceness. What a child cannot
 reproduce, the worker refuses, and the job runs in its own process: another interpreter or package, code
 edited on disk since the worker loaded it, variables that Python or the stages read when they start
-(PYTHON*, the thread counts of the BLAS and numba, the locale), or a resource limit a fork cannot
-take on (an address-space, data or stack limit, or a limit above the worker's own).
+(PYTHON*, the thread counts of the BLAS and numba, the locale, the dynamic loader's LD_*, glibc's
+GLIBC_TUNABLES and MALLOC_*), or a resource limit a fork cannot take on (an address-space, data or stack
+limit, or a limit above the worker's own).
 
-The socket lives in a folder only this user can enter: in ``XDG_RUNTIME_DIR`` where there is one, else
-in the temporary folder, which is refused when it is world-writable without the sticky bit (another user
-could replace the folder); a job connects only to a socket in a folder of its own user that no one else
-can write. A run removes the folders that runs killed before their end left behind (this user's only,
-whose run has gone).
+No other user can get a job served, nor serve one. The socket (mode 0600) lives in a folder only this
+user can enter (mode 0700), in ``XDG_RUNTIME_DIR`` where that is this user's alone, else in the temporary
+folder where no other user can replace an entry of it or of a folder above it: each is this user's or
+root's, and writable by no group or other user unless sticky (else there is no worker, and the log says
+why). The worker serves only from a real folder of its own with mode 0700, before and after it binds
+the socket, and only connections whose peer (SO_PEERCRED) is its own user; a job connects only to a
+socket of its own user in such a folder, listened on by its own user. A run removes the folders that runs
+killed before their end left behind (this user's only, whose run has gone).
 
 On a cluster, a group job's own Snakemake starts a worker that serves the stages of all its members
 (:func:`wanted_in_job`), and lives no longer than that Snakemake, so no longer than the job: it is
@@ -110,6 +114,9 @@ STARTUP_VARIABLES = (
     "ARROW_",
     "LANG",
     "LC_",
+    "LD_",  # the dynamic loader's: LD_PRELOAD, LD_LIBRARY_PATH, LD_BIND_NOW...
+    "GLIBC_TUNABLES",
+    "MALLOC_",  # glibc's malloc, read at its first allocation: MALLOC_ARENA_MAX, MALLOC_PERTURB_...
 )
 # resource limits a child takes on (lowering its own, inherited from the worker); the address-space,
 # data and stack limits cannot be (the child already holds the worker's warm memory and stack), so a
@@ -160,6 +167,8 @@ def forward(argv: list[str]) -> int | None:
     sock.settimeout(REPLY_WAIT_S)  # a worker that does not answer is as good as none
     try:
         sock.connect(path)
+        if peer_uid(sock) != os.geteuid():  # the process listening is another user's: never hand it a job
+            raise ConnectionRefusedError
         request = {"argv": argv, "identity": identity(), **process_state()}
         socket.send_fds(sock, [_frame(request)], [0, 1, 2])
         reply = _read_frame(sock)
@@ -198,6 +207,18 @@ def private_socket(path: str) -> bool:
     uid = os.geteuid()
     folder_private = stat.S_ISDIR(folder.st_mode) and folder.st_uid == uid and not folder.st_mode & 0o077
     return folder_private and stat.S_ISSOCK(sock.st_mode) and sock.st_uid == uid
+
+
+def peer_uid(conn: socket.socket) -> int | None:
+    """The effective user id of the process at the other end of a Unix socket (for a listening socket's
+    client: of the process that called listen; for an accepted connection: of the one that connected);
+    None where the system does not say (SO_PEERCRED is Linux's), which no check accepts."""
+    try:
+        credentials = conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+    except (AttributeError, OSError):
+        return None
+    _pid, uid, _gid = struct.unpack("3i", credentials)
+    return uid
 
 
 def startup_variables(env: dict[str, str]) -> dict[str, str]:
@@ -266,19 +287,28 @@ def serve(path: str, run_command, log_path: str | None = None) -> None:
     imports wait in the socket's queue. The child runs ``run_command(argv)`` (the CLI's own entry point,
     handed in so that this module needs no import of the CLI) and exits with its status. One line per job
     goes to ``log_path``: the command, its exit status, CPU seconds and peak RSS of its child, or why the
-    worker refused it. At its end the worker removes its socket's folder."""
+    worker refused it. The socket's folder must be this user's alone (a real folder of this user, mode
+    0700) before and after the socket is bound in it, the socket this user's with mode 0600, and every
+    connection must come from this user: otherwise the worker serves nothing (one line in the log). At
+    its end the worker removes its socket's folder."""
+    log = open(log_path, "a", buffering=1) if log_path else None
+    folder = os.path.dirname(path) or "."
+    own = private_folder_id(folder)
+    if own is None:
+        _refuse_to_serve(log, f"its folder {folder} is not a real folder of this user with mode 0700")
+        return
+    listener = bind_private(path)
+    if private_folder_id(folder) != own or not _own_private_socket(path):
+        listener.close()  # the folder was swapped or opened: nothing in it is this worker's to remove
+        _refuse_to_serve(log, f"its folder {folder} or its socket changed while it was bound")
+        return
     for name in BLAS_THREADS:
         os.environ.setdefault(name, "1")
     parent = os.getppid()
-    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    listener.bind(f"{path}~")  # one character more: a socket's path has at most 107
-    listener.listen(64)
-    os.replace(f"{path}~", path)  # the socket is there once it listens
     variables = startup_variables(os.environ)  # as the worker started (its imports set some: OMP_WAIT_POLICY)
     warm_up()
     global WARM
     WARM = Warm(identity(), variables, code_version(), process_state())
-    log = open(log_path, "a", buffering=1) if log_path else None
     running: dict[int, tuple[list[str], float]] = {}
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
     try:
@@ -289,13 +319,54 @@ def serve(path: str, run_command, log_path: str | None = None) -> None:
             _reap(running, log)
     finally:
         listener.close()
-        if os.path.exists(path):
+        ours = private_folder_id(folder) == own
+        if ours and os.path.exists(path):
             os.unlink(path)
         deadline = time.monotonic() + STOP_WAIT_S  # children still running end with their jobs
         while running and time.monotonic() < deadline:
             _reap(running, log)
             time.sleep(0.05)
-        _remove_folder(os.path.dirname(path))
+        if ours:
+            _remove_folder(folder)
+
+
+def bind_private(path: str) -> socket.socket:
+    """A socket listening at ``path`` with mode 0600 whatever the umask (it is never wider, not even
+    between its bind and a chmod)."""
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    mask = os.umask(0o177)
+    try:
+        listener.bind(f"{path}~")  # one character more: a socket's path has at most 107
+    finally:
+        os.umask(mask)
+    listener.listen(64)
+    os.replace(f"{path}~", path)  # the socket is there once it listens
+    return listener
+
+
+def private_folder_id(folder: str) -> tuple[int, int] | None:
+    """The (device, inode) of ``folder`` where it is a real folder (no symbolic link) of this user with
+    mode 0700, else None."""
+    try:
+        info = os.lstat(folder)
+    except OSError:
+        return None
+    if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.geteuid() or stat.S_IMODE(info.st_mode) != 0o700:
+        return None
+    return info.st_dev, info.st_ino
+
+
+def _own_private_socket(path: str) -> bool:
+    try:
+        info = os.lstat(path)
+    except OSError:
+        return False
+    return stat.S_ISSOCK(info.st_mode) and info.st_uid == os.geteuid() and not info.st_mode & 0o177
+
+
+def _refuse_to_serve(log, why: str) -> None:
+    if log:
+        log.write(f"worker\t\trefused: {why}: it serves no job, each runs in its own process\n")
 
 
 @dataclass(frozen=True)
@@ -406,6 +477,12 @@ def keep_freed_memory() -> None:
 
 def _accept(listener: socket.socket, running: dict, run_command, log=None) -> None:
     conn, _ = listener.accept()
+    uid = peer_uid(conn)
+    if uid != os.geteuid():  # another user: nothing of the connection is read (its descriptors neither)
+        conn.close()
+        if log:
+            log.write(f"\t\trefused: a connection of another user (uid {uid})\n")
+        return
     conn.settimeout(REQUEST_WAIT_S)
     try:
         messages, fds, _, _ = socket.recv_fds(conn, 1 << 22, 3)
@@ -636,15 +713,20 @@ def start(log_path: str) -> Worker | None:
     """Start ``allanflow worker`` (the executable the jobs run), wait until its socket listens (a
     fraction of a second: its imports come after) and point this process' environment, which every job
     inherits, to the socket. First it removes the folders of this user's workers whose runs have gone.
-    None when no ``allanflow`` is on the PATH or no folder is private (see :func:`socket_base`); a
-    worker that does not come up leaves the jobs running in their own processes."""
+    None when no ``allanflow`` is on the PATH or no folder is safe (see :func:`socket_base`; the log
+    then says why); a worker that does not come up leaves the jobs running in their own processes."""
     import shutil
     import subprocess
     import tempfile
 
     executable = shutil.which("allanflow")
-    base = socket_base()
-    if executable is None or base is None:
+    if executable is None:
+        return None
+    base, why = _choose_socket_base()
+    if base is None:
+        os.makedirs(os.path.dirname(log_path) or ".", exist_ok=True)
+        with open(log_path, "a", encoding="utf-8") as log:
+            _refuse_to_serve(log, f"no folder for its socket that other users cannot replace ({why})")
         return None
     remove_stale_folders(base)
     folder = tempfile.mkdtemp(prefix=FOLDER_PREFIX, dir=base)  # private (0700): only this user connects
@@ -670,22 +752,46 @@ FOLDER_PREFIX = "allanflow-worker-"
 
 
 def socket_base() -> str | None:
-    """Where the worker's folder goes: ``XDG_RUNTIME_DIR`` (this user's, 0700) where it is one, else the
-    temporary folder unless other users could replace a folder in it (world-writable without the
-    sticky bit); None: nowhere private, no worker."""
+    """Where the worker's folder goes: ``XDG_RUNTIME_DIR`` where it is this user's alone (0700), else the
+    temporary folder where no other user can replace an entry of it (:func:`replaceable_by`); None:
+    nowhere safe, no worker."""
+    return _choose_socket_base()[0]
+
+
+def _choose_socket_base() -> tuple[str | None, str]:
+    """The folder for the worker's socket folder (None: none) and, without one, why the temporary folder
+    cannot be it."""
     import tempfile
 
     runtime = os.environ.get("XDG_RUNTIME_DIR")
-    if runtime and _owned_private_folder(runtime):
-        return runtime
+    if runtime and _owned_private_folder(runtime) and replaceable_by(runtime) is None:
+        return os.path.realpath(runtime), ""
     base = tempfile.gettempdir()
-    try:
-        info = os.stat(base)
-    except OSError:
-        return None
-    if info.st_mode & stat.S_IWOTH and not info.st_mode & stat.S_ISVTX:
-        return None
-    return base
+    why = replaceable_by(base)
+    return (None, why) if why else (os.path.realpath(base), "")
+
+
+def replaceable_by(folder: str) -> str | None:
+    """Why another user could replace an entry of ``folder`` (or ``folder`` itself, through a folder
+    above it), or None when no one but this user and root can. Each folder of its real path, from the
+    root down, must be owned by this user or by root (an owner may change any entry) and be writable
+    by no group or other user unless it has the sticky bit (which lets only an entry's owner, the
+    folder's owner and root rename or remove it)."""
+    real = os.path.realpath(folder)
+    parts = real.split(os.sep)
+    for depth in range(1, len(parts) + 1):
+        current = os.sep.join(parts[:depth]) or os.sep
+        try:
+            info = os.lstat(current)
+        except OSError as error:
+            return f"{current}: {error.strerror}"
+        if not stat.S_ISDIR(info.st_mode):
+            return f"{current} is not a folder"
+        if info.st_uid not in (os.geteuid(), 0):
+            return f"{current} belongs to another user (uid {info.st_uid})"
+        if info.st_mode & 0o022 and not info.st_mode & stat.S_ISVTX:
+            return f"{current} is writable by other users without the sticky bit"
+    return None
 
 
 def _owned_private_folder(path: str) -> bool:
@@ -766,4 +872,5 @@ def stop(worker: Worker | None) -> None:
     except subprocess.TimeoutExpired:
         worker.process.kill()
         worker.process.wait()
-    shutil.rmtree(worker.folder, ignore_errors=True)
+    if _owned_private_folder(worker.folder):  # never what another user put in its place
+        shutil.rmtree(worker.folder, ignore_errors=True)
