@@ -228,3 +228,13 @@ def test_spike_threshold_is_in_normal_robust_sigmas():
     t = np.arange(y.size) / 100.0
     found = checks.spike_check("ax", y, t, Policy.defaults(spike_mads=5.0))
     assert found["value"] >= 1 and "t = 50.000 s" in found["detail"] and "120.000" not in found["detail"]
+
+
+@pytest.mark.parametrize(("interval_s", "status"), [(0.01, "pass"), (0.5, "pass"), (10.0, "warn")])
+def test_a_rate_slower_than_any_imu_logs_asks_whether_the_times_are_milliseconds(interval_s, status):
+    # a phone's "Timestamp (ms)" column read as seconds gives 0.1 Hz for a 100 Hz record
+    from allanflow.qc.sampling import rate_checks
+
+    rate = rate_checks(interval_s, None, None, None, checks.check)[0]  # no declared rate: no policy read
+    assert rate["name"] == "sampling_rate" and rate["status"] == status
+    assert ("is the time column in milliseconds?" in rate["detail"]) == (status == "warn")

@@ -83,6 +83,14 @@ def test_good_config_and_settings(repo, monkeypatch):
     assert settings["warmup"] == "auto" and settings["taus"] == 10 and settings["sensor"]["format"] == "mpu6050-serial"
 
 
+def test_reading_a_config_outside_a_project_says_how_to_start_one(tmp_path):
+    with pytest.raises(ConfigError) as err:
+        read_yaml(tmp_path / "config.yaml")
+    assert str(err.value) == (
+        f"{tmp_path / 'config.yaml'}: no such file; run in a project's folder, or start one with `allanflow init DIR`"
+    )
+
+
 def test_a_fifo_is_refused_by_name(tmp_path):
     os.mkfifo(tmp_path / "pipe.log")
     cfg = broken(["sessions", "s1", "raw"], "pipe.log")
@@ -104,6 +112,7 @@ def test_a_fifo_is_refused_by_name(tmp_path):
         ),
         ("a: &a {x: 1}\nb: &b [*a]\nc: [*a, *b, *b]\n", None),
         ("sessions: 1: 2: [\n", "cannot read the config"),
+        ("sensors:\n\tm: 1\n", "config.yaml:2: cannot read the config (while scanning for the next token found"),
         ("qc: " + "[" * 5000 + "]" * 5000 + "\n", "cannot read the config (nested too deeply for a config)"),
     ],
 )

@@ -102,7 +102,7 @@ def test_the_command_line_prints_one_line(project):
     done = subprocess.run(run, cwd=project, capture_output=True, text=True)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
-        "allanflow: config: sessions.unit_c.warmup: 'soon' is not valid under any of the given schemas"
+        "allanflow: config: sessions.unit_c.warmup: 'soon' is not valid, expected a number in [0, 1000000000] or 'auto'"
     ]
     done = subprocess.run(run[:-1] + ["auto"], cwd=project, capture_output=True, text=True)
     assert done.returncode == 0 and "added session unit_c" in done.stdout
@@ -118,6 +118,10 @@ def test_the_command_line_prints_one_line(project):
         ("x.mcap", "x"),
         ("static.bag", "static"),
         ("data.parquet", "data.parquet"),
+        ("raw/Raw Data.csv", "Raw_Data"),  # phyphox's file name
+        ("raw/Accelerometer (2).csv", "Accelerometer_2_"),
+        ("raw/.hidden.log", "hidden"),
+        ("raw/Üben.csv", "_ben"),
     ],
 )
 def test_the_default_session_id_is_the_file_stem(raw, session):

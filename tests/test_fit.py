@@ -146,3 +146,21 @@ def test_interval_coverage_on_a_reduced_count():
         for term in hits:
             hits[term] += fitted[term]["lo"] <= getattr(truth, term) <= fitted[term]["hi"]
     assert hits["N"] >= 17 and hits["K"] >= 17, hits
+
+
+@pytest.mark.slow
+def test_white_noise_alone_gives_n_resolved_and_nothing_else():
+    # each axis' curve is judged as a whole: per-point 95 % limits made a true N rise above one noisy point
+    # of the curve on a third of white-noise axes, which then showed N only as a bound
+    axes = []
+    for seed in range(3):
+        parts = []
+        for k, axis in enumerate(["ax", "ay", "az", "gx", "gy", "gz"]):
+            truth = NoiseTerms(N=2e-3 if axis.startswith("a") else 1e-4)
+            table = adev_table(truth, 1.0, seed=10 * seed + k)
+            parts.append(table.with_columns(pl.lit(axis).alias("axis")))
+        axes += fit_session(pl.concat(parts, how="diagonal_relaxed"), seed=0)["axes"].values()
+    resolved = [terms["N"]["identifiable"] for terms in axes]
+    others = [terms[t]["identifiable"] for terms in axes for t in ("Q", "B", "K", "R")]
+    assert sum(resolved) >= len(axes) - 1, resolved
+    assert sum(others) <= 1, others

@@ -31,7 +31,15 @@ def test_init_writes_a_project_that_runs_the_installed_workflow(tmp_path):
     folder = tmp_path / "my project"
     written = init_project(folder)
     names = sorted(str(path.relative_to(folder)) for path in written)
-    assert names == ["Snakefile", "config.yaml", "profiles/default/config.yaml", "profiles/slurm/config.yaml", "raw"]
+    assert names == [
+        ".gitignore",
+        "Snakefile",
+        "config.yaml",
+        "profiles/default/config.yaml",
+        "profiles/slurm/config.yaml",
+        "raw",
+    ]
+    assert (folder / ".gitignore").read_text().splitlines()[1:] == ["results/", ".snakemake/"]
     assert (folder / "raw").is_dir() and not list((folder / "raw").iterdir())
     assert yaml.safe_load((folder / "config.yaml").read_text()) == {"sensors": None, "sessions": None}
     assert (folder / "profiles/default/config.yaml").read_bytes() == (

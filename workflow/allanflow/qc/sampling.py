@@ -60,6 +60,10 @@ def jitter_figures(dt: np.ndarray, regular: np.ndarray, nominal: float) -> tuple
     return spread, off
 
 
+# an IMU record sampled slower than this is more likely a time column read in the wrong unit (ms as s)
+SLOWEST_PLAUSIBLE_HZ = 1.0
+
+
 def rate_checks(measured_dt: float, config_hz: float | None, header_hz: float | None, policy, check) -> list[dict]:
     """The rate from the timestamps against the configured (or file header's) rate: a clock error that
     warns either way above ``clock_warn_ppm``, and a contradiction by more than ``rate_fail_factor``
@@ -68,8 +72,14 @@ def rate_checks(measured_dt: float, config_hz: float | None, header_hz: float | 
     declared, source = (config_hz, "config rate_hz") if config_hz else (header_hz, "file header")
     if not declared:
         detail = f"{measured_hz:.6g} Hz from the mean interval of the clean stretches (no rate declared)"
+        slow = measured_hz < SLOWEST_PLAUSIBLE_HZ
+        if slow:
+            detail += (
+                f"; slower than {SLOWEST_PLAUSIBLE_HZ:g} Hz, which no IMU log is: is the time column in "
+                "milliseconds? (set the sensor's time_unit_s: 0.001, or its time_unit)"
+            )
         return [
-            check("sampling_rate", "pass", measured_hz, detail),
+            check("sampling_rate", "warn" if slow else "pass", measured_hz, detail),
             check("clock_error_ppm", "pass", None, "no declared rate to compare the timestamps with"),
         ]
     declared = float(declared)

@@ -48,9 +48,16 @@ def read_yaml(path: str | Path) -> dict:
     """A config file read strictly: a duplicate key, a recursive alias or an alias expansion past
     MAX_CONFIG_NODES values is a ConfigError naming the file (and line), before anything walks it."""
     path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{path}: no such file; run in a project's folder, or start one with `allanflow init DIR`")
     try:
         text = path.read_text(encoding="utf-8")
         node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.MarkedYAMLError as err:  # a syntax error: name its line, as YAML found it
+        mark = err.problem_mark or err.context_mark
+        where = f"{path}:{mark.line + 1}" if mark else str(path)
+        what = " ".join(part for part in (err.context, err.problem) if part) or type(err).__name__
+        raise ConfigError(f"{where}: cannot read the config ({what})") from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
         first = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ConfigError(f"{path}: cannot read the config ({first})") from None

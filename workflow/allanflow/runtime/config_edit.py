@@ -111,13 +111,15 @@ def session_options(options) -> dict:
 
 
 def session_id_of(raw: str | Path) -> str:
-    """The default session id: the file's name without its data suffixes (raw/mpu_3.log.gz -> mpu_3)."""
+    """The default session id: the file's name without its data suffixes (raw/mpu_3.log.gz -> mpu_3), each
+    run of characters an id cannot hold as one ``_`` ("Raw Data.csv", phyphox's name, -> Raw_Data)."""
     name = Path(raw).name
     while True:
         stem, suffix = os.path.splitext(name)
         if suffix.lower() not in RAW_SUFFIXES or not stem:
-            return name
+            break
         name = stem
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).lstrip(".-")[:64] or "session"
 
 
 def _yaml():

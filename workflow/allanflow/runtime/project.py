@@ -97,6 +97,10 @@ sessions:
 """
 
 
+# what a run writes and can write again: kept out of a project's git repository
+GITIGNORE = "# what a run writes (results/) and Snakemake's own state: made again by snakemake --cores 2\nresults/\n.snakemake/\n"
+
+
 def workflow_root() -> Path:
     """The folder of the workflow this package runs (its root Snakefile, ``workflow/rules``, the
     profiles): the copy shipped in the package, or the checkout of an editable install."""
@@ -114,7 +118,11 @@ def packaged_snakefile() -> str:
 def project_files(folder: Path) -> dict[Path, str | Path]:
     """What ``init`` writes: path -> its text, or the packaged file it copies."""
     root = workflow_root()
-    files: dict[Path, str | Path] = {folder / "config.yaml": CONFIG, folder / "Snakefile": SNAKEFILE}
+    files: dict[Path, str | Path] = {
+        folder / "config.yaml": CONFIG,
+        folder / "Snakefile": SNAKEFILE,
+        folder / ".gitignore": GITIGNORE,
+    }
     for name, source in PROFILES.items():
         files[folder / "profiles" / name / "config.yaml"] = root / source
     return files

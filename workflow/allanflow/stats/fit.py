@@ -495,12 +495,13 @@ def profile_intervals(fit: PointFit, ratios: np.ndarray) -> dict[str, dict]:
     dominant = dominant_terms(fit.tau, theta)
     out = {}
     for j, term in enumerate(TERMS):
-        identifiable = term in dominant
         lo = _profile_bound(w, fit.avar, j, theta, best, thresholds[j], upward=False)
         hi = _profile_bound(w, fit.avar, j, theta, best, thresholds[j], upward=True)
         hi = _retested_bound(fit, ratios, j, best, thresholds[j], hi, upward=True)
-        if identifiable and lo > 0:
+        if term in dominant and lo > 0:
             lo = _retested_bound(fit, ratios, j, best, thresholds[j], lo, upward=False)
+        # resolved: the term dominates some tau and its interval leaves out zero (else an upper bound)
+        identifiable = term in dominant and lo > 0
         value = math.sqrt(theta[j])
         out[term] = {
             "value": value,
@@ -1201,14 +1202,14 @@ def honest_terms(fit: PointFit, ratios: np.ndarray, quality: dict, rows: pl.Data
     return held_to_curve(terms, rows, quality)
 
 
-def curve_interval(rows: pl.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """tau (s) and the curve's two-sided CONFIDENCE interval of ADEV at each row (chi-squared with the
+def curve_interval(rows: pl.DataFrame, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """tau (s) and the curve's two-sided ``confidence`` interval of ADEV at each row (chi-squared with the
     row's EDF, NIST SP 1065 sec. 5.3, eq. 56)."""
     from allanflow.stats.confidence import chi2_quantile
 
     edf = _edf_of(rows)
     adev = rows["adev"].to_numpy()
-    tail = (1 - CONFIDENCE) / 2
+    tail = (1 - confidence) / 2
     lo = adev * np.sqrt(edf / chi2_quantile(1 - tail, edf))
     hi = adev * np.sqrt(edf / chi2_quantile(tail, edf))
     return rows["tau_s"].to_numpy(), lo, hi
@@ -1218,14 +1219,20 @@ LEFT_OUT_FACTOR = 2.0
 
 
 def curve_ceiling(rows: pl.DataFrame, quality: dict) -> tuple[np.ndarray, np.ndarray]:
-    """tau (s) and the most the measured curve allows the model's ADEV at each row (SI).
+    """tau (s) and the most the measured curve allows the model's ADEV at each row (SI), at CONFIDENCE
+    over all the rows together.
 
-    Over the fitted range, the curve's upper CONFIDENCE bound (:func:`curve_interval`); over a range left
+    The rows are judged together (a model is contradicted when it rises above the curve at any one tau),
+    so each row's interval is at 1 - (1 - CONFIDENCE) / rows (Bonferroni): per-row 95 % limits would let
+    a true model rise above one of a curve's thirty-odd noisy points far more often than one time in
+    twenty (pure white noise did, on a third of its axes).
+
+    Over the fitted range, the curve's upper bound at that level (:func:`curve_interval`); over a range left
     out for a hump, LEFT_OUT_FACTOR times it (a hump or roll-off lowers the curve below the model by its
     stated share); over a range left out for a low-pass filter, no limit (the filter lowers the curve
     below any white-noise asymptote, without bound as tau -> 0).
     """
-    tau, _, curve_hi = curve_interval(rows)
+    tau, _, curve_hi = curve_interval(rows, 1 - (1 - CONFIDENCE) / max(rows.height, 1))
     fitted = (tau >= quality["tau_min_s"] * (1 - 1e-9)) & (tau <= quality["tau_max_s"] * (1 + 1e-9))
     filtered = np.zeros(tau.size, dtype=bool)
     for e in quality["excluded"]:
