@@ -146,3 +146,20 @@ def test_failed_session_writes_files_that_say_why(tmp_path):
     paths = estimators.run(str(tmp_path / "noise.json"), str(tmp_path / "qc.json"), {"session": "s"}, str(tmp_path))
     assert "file is empty" in paths[0].read_text()
     assert json.loads(paths[-1].read_text())["status"] == "fail"
+
+
+@pytest.mark.parametrize(
+    ("qc_status", "noise_status", "status"),
+    [("pass", "pass", "pass"), ("warn", "pass", "warn"), ("pass", "warn", "warn")],
+)
+def test_discrete_noise_carries_the_sessions_verdict(tmp_path, qc_status, noise_status, status):
+    (tmp_path / "noise.json").write_text(json.dumps(NOISE | {"status": noise_status}))
+    QC("s1", "mpu", qc_status, (), 200.0, 1000, 0.0, ()).write(tmp_path / "qc.json")
+    settings = {
+        "session": "s1",
+        "sensor": {},
+        "rostopic": "/imu0",
+        "export": {"inflate_noise": 1.0, "inflate_walk": 1.0},
+    }
+    estimators.run(str(tmp_path / "noise.json"), str(tmp_path / "qc.json"), settings, str(tmp_path))
+    assert json.loads((tmp_path / "discrete_noise.json").read_text())["status"] == status

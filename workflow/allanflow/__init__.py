@@ -5,7 +5,7 @@ and export, and the comparison across sessions; runtime holds the config, ``alla
 and the worker. Inside the package everything is SI: m/s^2, rad/s, s, degC.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"  # pyproject.toml has the same
 
 
 def __getattr__(name: str):

@@ -523,7 +523,7 @@ def parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_worker)
     s.add_argument("--socket", required=True, help="the Unix socket to listen on")
     s.add_argument("--log", help="a file for one line per job served")
-    s = sub.add_parser("simulate", help="seeded static recordings with given noise terms (or the demo raw/ files)")
+    s = sub.add_parser("simulate", help="seeded static recordings of a sensor profile's noise (or the demo raw/ files)")
     s.set_defaults(func=cmd_simulate)
     s.add_argument("--demo", metavar="DIR", help="write the demo recordings (the study's experiment) into DIR")
     s.add_argument(

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from allanflow.contracts import Noise
-from allanflow.domain import kind_of
+from allanflow.domain import kind_of, worst
 
 GYRO_PLACEHOLDER = {"N": 0.1, "K": 0.01}  # rad/s/sqrt(Hz), rad/s^2/sqrt(Hz): far above any MEMS gyro
 FILES = ("kalibr_imu.yaml", "openvins_imu.yaml", "vins_imu.yaml", "orbslam3_imu.yaml", "discrete_noise.json")
@@ -300,5 +300,6 @@ def run(noise_path: str, qc_path: str, settings: dict, out_dir: str) -> list[Pat
     )
     for path, text in zip(paths, texts):
         path.write_text(text, encoding="utf-8")
-    DiscreteNoise.from_json({"status": "pass", **discrete_noise(noise, terms)}).write(paths[-1])
+    status = worst([qc.status, noise.status])  # the session's verdict, as its report and the run's end give it
+    DiscreteNoise.from_json({"status": status, **discrete_noise(noise, terms)}).write(paths[-1])
     return paths
