@@ -52,4 +52,5 @@ def test_fit_with_theo1_rows_reaches_the_record_end_and_keeps_same_bytes():
     assert first["fit_quality"]["ax"]["tau_max_s"] == pytest.approx(0.75 * ms[-1] / rate)
     assert 0.75 * ms[0] / rate > last
     k = first["axes"]["ax"]["K"]
-    assert k["identifiable"] and k["lo"] <= 2.3e-5 <= k["hi"]
+    # two hours at 3.9 Hz: K's interval reaches zero, so K is an upper bound, and it holds the planted K
+    assert not k["identifiable"] and k["lo"] == 0.0 and 2.3e-5 <= k["hi"] < 4 * 2.3e-5
