@@ -334,7 +334,6 @@ def fault_summary(err: Exception, stage: str) -> str:
 # what a library's panic says when the machine refused it a resource, and what to do then
 RESOURCE_PANICS = {
     "too many open files": "the job's open files reached its limit: raise it (ulimit -n)",
-    "toomanyopenfiles": "the job's open files reached its limit: raise it (ulimit -n)",
     "spawn": "the machine refused the job a thread: raise its limits (ulimit -u, -v) or run fewer jobs side by side",
 }
 
