@@ -46,18 +46,23 @@ KALIBR_KEYS = {
 }  # what kalibr_common.ImuParameters reads
 
 
-@pytest.fixture
-def written(tmp_path):
-    (tmp_path / "noise.json").write_text(json.dumps(NOISE))
-    QC("s1", "mpu", "pass", (), 200.0, 1000, 0.0, ()).write(tmp_path / "qc.json")
+def export(folder, noise: dict, qc_status: str = "pass"):
+    """The export stage on ``noise`` and a qc.json of ``qc_status`` at 200 Hz, written in ``folder``."""
+    (folder / "noise.json").write_text(json.dumps(noise))
+    QC("s1", "mpu", qc_status, (), 200.0, 1000, 0.0, ()).write(folder / "qc.json")
     settings = {
         "session": "s1",
         "sensor": {},
         "rostopic": "/bench/imu",
         "export": {"inflate_noise": 2.0, "inflate_walk": 1.0},
     }
-    estimators.run(str(tmp_path / "noise.json"), str(tmp_path / "qc.json"), settings, str(tmp_path))
-    return tmp_path
+    estimators.run(str(folder / "noise.json"), str(folder / "qc.json"), settings, str(folder))
+    return folder
+
+
+@pytest.fixture
+def written(tmp_path):
+    return export(tmp_path, NOISE)
 
 
 def cv_read(path):
@@ -153,13 +158,5 @@ def test_failed_session_writes_files_that_say_why(tmp_path):
     [("pass", "pass", "pass"), ("warn", "pass", "warn"), ("pass", "warn", "warn")],
 )
 def test_discrete_noise_carries_the_sessions_verdict(tmp_path, qc_status, noise_status, status):
-    (tmp_path / "noise.json").write_text(json.dumps(NOISE | {"status": noise_status}))
-    QC("s1", "mpu", qc_status, (), 200.0, 1000, 0.0, ()).write(tmp_path / "qc.json")
-    settings = {
-        "session": "s1",
-        "sensor": {},
-        "rostopic": "/imu0",
-        "export": {"inflate_noise": 1.0, "inflate_walk": 1.0},
-    }
-    estimators.run(str(tmp_path / "noise.json"), str(tmp_path / "qc.json"), settings, str(tmp_path))
+    export(tmp_path, NOISE | {"status": noise_status}, qc_status)
     assert json.loads((tmp_path / "discrete_noise.json").read_text())["status"] == status
