@@ -182,3 +182,26 @@ def test_the_sensor_options_offer_the_schemas_choices():
     assert SENSOR_CHOICES == {key: sensor[key]["enum"] for key in SENSOR_CHOICES}
     every_enum = {key for key, node in sensor.items() if "enum" in node and key != "study"}
     assert set(SENSOR_CHOICES) == every_enum  # the study is the reports' business, set in config.yaml
+
+
+def test_a_job_under_an_address_space_limit_below_its_stage_says_so_first(tmp_path):
+    # the libraries' own allocators may abort the process (exit 134) before Python can name the stage
+    import resource
+
+    profile = tmp_path / "profiles" / "default"
+    profile.mkdir(parents=True)
+    (profile / "config.yaml").write_text("set-resources:\n  ingest:\n    mem_mb: 1000000\n")
+
+    def small_address_space():
+        resource.setrlimit(resource.RLIMIT_AS, (64 << 30, 64 << 30))  # 64 GB: enough, but below 1,000,000 MB
+
+    env = {"PATH": os.environ["PATH"], "ALLANFLOW_WORKER": "off"}
+    command = ingest_command(tmp_path)
+    result = subprocess.run(
+        command, cwd=tmp_path, env=env, capture_output=True, text=True, preexec_fn=small_address_space
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.splitlines()[0] == (
+        "allanflow ingest: the job's address-space limit (ulimit -v) is 65536 MB, below the ingest stage's mem_mb "
+        "of 1000000 MB in the workflow profile: it may run out of memory; raise the limit"
+    )

@@ -236,6 +236,45 @@ def test_a_worker_refuses_every_job_once_its_package_changed_on_disk():
     assert worker.refusal(request, stale) == "the package's files changed on disk since the worker loaded them"
 
 
+def state_with_other_groups() -> dict:
+    """process_state() of a forked child that dropped its supplementary groups and took group 12345 (as
+    `setpriv --regid=12345 --clear-groups` does)."""
+    import json
+
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never back into pytest
+        try:
+            os.close(read)
+            os.setgroups([])
+            os.setresgid(12345, 12345, 12345)
+            os.write(write, json.dumps(worker.process_state()).encode())
+        finally:
+            os._exit(0)
+    os.close(write)
+    with os.fdopen(read) as pipe:
+        state = json.loads(pipe.read())
+    os.waitpid(pid, 0)
+    return state
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="changing one's group ids needs root")
+def test_a_job_with_other_group_ids_is_refused_as_a_fork_cannot_take_them_on():
+    own = worker.process_state()
+    warm = worker.Warm(worker.identity(), worker.startup_variables(os.environ), worker.code_version(), own)
+    request = {"identity": worker.identity(), **own, "credentials": state_with_other_groups()["credentials"]}
+    differing = "gid, groups" if os.getgroups() else "gid"  # the child has no supplementary group left
+    assert worker.refusal(request, warm) == f"its {differing} differ from the worker's (a fork cannot take them on)"
+
+
+def test_the_credentials_hold_what_a_process_may_do_beyond_its_user():
+    credentials = worker.process_state()["credentials"]
+    assert credentials["gid"] == os.getegid() and credentials["groups"] == sorted(os.getgroups())
+    if os.path.exists("/proc/self/status"):
+        assert any(line.startswith("CapEff") for line in credentials["privileges"])
+        assert credentials["ns_mnt"].startswith("mnt:[")
+
+
 def test_the_socket_folder_prefers_the_users_runtime_folder(tmp_path, monkeypatch):
     runtime = tmp_path / "runtime"
     runtime.mkdir(mode=0o700)

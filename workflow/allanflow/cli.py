@@ -335,6 +335,8 @@ def fault_summary(err: Exception, stage: str) -> str:
 RESOURCE_PANICS = {
     "too many open files": "the job's open files reached its limit: raise it (ulimit -n)",
     "spawn": "the machine refused the job a thread: raise its limits (ulimit -u, -v) or run fewer jobs side by side",
+    "resource temporarily unavailable": "the machine refused the job a thread or memory: raise its limits "
+    "(ulimit -u, -v) or run fewer jobs side by side",
 }
 
 
@@ -358,10 +360,9 @@ def panic_summary(err: BaseException, stage: str) -> str:
     return f"a library failed ({message}; traceback above); not a problem of the input"
 
 
-def memory_budget(stage: str, profile: str = "profiles/default/config.yaml") -> str:
-    """What the run gives ``stage`` in memory: its mem_mb in the workflow profile the job runs under
-    (the project's own; ``--set-resources`` on the command line overrides it), and what helps: a cap of
-    the run's memory keeps the jobs side by side within it."""
+def stage_mem_mb(stage: str, profile: str = "profiles/default/config.yaml") -> int | None:
+    """The memory the workflow profile the job runs under gives ``stage`` (its mem_mb; None when the
+    profile is missing or odd, or no memory is left to read it)."""
     try:
         import yaml
 
@@ -370,10 +371,36 @@ def memory_budget(stage: str, profile: str = "profiles/default/config.yaml") -> 
         mem_mb = (settings.get("set-resources", {}).get(stage) or {}).get(
             "mem_mb", settings.get("default-resources", {}).get("mem_mb")
         )
+        return int(mem_mb) if mem_mb else None
     except Exception:  # a missing or odd profile, or no memory left to read it: the advice holds without the figure
-        mem_mb = None
+        return None
+
+
+def memory_budget(stage: str, profile: str = "profiles/default/config.yaml") -> str:
+    """What the run gives ``stage`` in memory: its mem_mb in the workflow profile the job runs under
+    (the project's own; ``--set-resources`` on the command line overrides it), and what helps: a cap of
+    the run's memory keeps the jobs side by side within it."""
+    mem_mb = stage_mem_mb(stage, profile)
     given = f"the workflow gives {stage} mem_mb={mem_mb} ({profile})" if mem_mb else f"{stage}'s mem_mb"
     return f"{given}: free memory, or cap the run at the machine's (snakemake --resources mem_mb=<free MB>)"
+
+
+def address_space_warning(stage: str) -> str | None:
+    """One line when the job's address-space limit (ulimit -v) is below the memory the workflow gives the
+    stage: the libraries' own allocators may then abort the process before Python can say why, so the
+    log says it first."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft == resource.RLIM_INFINITY:  # the usual case: no profile read
+        return None
+    mem_mb = stage_mem_mb(stage)
+    if not mem_mb or soft >= mem_mb * 2**20:
+        return None
+    return (
+        f"the job's address-space limit (ulimit -v) is {soft // 2**20} MB, below the {stage} stage's mem_mb of "
+        f"{mem_mb} MB in the workflow profile: it may run out of memory; raise the limit"
+    )
 
 
 def _json_arg(text: str) -> dict:
@@ -599,6 +626,9 @@ def main(argv: list[str] | None = None, forward: bool = True) -> int:
             if mismatch:
                 print(f"allanflow {args.command}: {mismatch}", file=sys.stderr)
                 return 1
+        low = address_space_warning(args.command) if hasattr(args, "code") else None  # stage commands only
+        if low:
+            print(f"allanflow {args.command}: {low}", file=sys.stderr)
         code = args.func(args)
     except ConfigError as err:
         remove_partials(args)

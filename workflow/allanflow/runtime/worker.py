@@ -184,7 +184,8 @@ def forward(argv: list[str]) -> int | None:
 
 def process_state() -> dict:
     """What of this process a child must take on to behave as this process would: its folder,
-    environment, umask, resource limits, niceness and the signals it ignores."""
+    environment, umask, resource limits, niceness and the signals it ignores; and its credentials
+    (:func:`credentials`), which a child cannot take on, so the worker compares them."""
     mask = os.umask(0)
     os.umask(mask)
     return {
@@ -194,7 +195,35 @@ def process_state() -> dict:
         "limits": {name: list(resource.getrlimit(getattr(resource, name))) for name in RLIMITS},
         "nice": os.getpriority(os.PRIO_PROCESS, 0),
         "ignored": [int(s) for s in PASSED_SIGNALS if signal.getsignal(s) == signal.SIG_IGN],
+        "credentials": credentials(),
     }
+
+
+# the namespaces that decide what a process may do and which files it sees
+NAMESPACES = ("mnt", "user")
+# the lines of /proc/self/status that say what a process may do beyond its user id
+PRIVILEGE_LINES = ("CapInh", "CapPrm", "CapEff", "CapBnd", "CapAmb", "NoNewPrivs", "Seccomp")
+
+
+def credentials() -> dict:
+    """What a forked child cannot take on from a job, beside its user id: its group ids, capabilities,
+    no-new-privileges and seccomp modes, and its mount and user namespaces (Linux's /proc; a value the
+    system does not give is left out). A job whose credentials differ from the worker's is refused, so
+    that a process that gave up privileges never has its work done with the worker's. (Its CPU affinity
+    and cgroup are not compared: they decide where and how fast the work runs, never what it may read
+    or what it computes, and a SLURM group job's members run in other cgroups than its worker by design.)"""
+    out: dict = {"gid": os.getegid(), "groups": sorted(os.getgroups())}
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            out["privileges"] = [line.strip() for line in status if line.startswith(PRIVILEGE_LINES)]
+    except OSError:
+        pass
+    for name in NAMESPACES:
+        try:
+            out[f"ns_{name}"] = os.readlink(f"/proc/self/ns/{name}")
+        except OSError:
+            pass
+    return out
 
 
 def private_socket(path: str) -> bool:
@@ -416,6 +445,10 @@ def refusal(request: dict, warm: Warm) -> str | None:
             return f"{name} is above the worker's"
     if request["nice"] < warm.state["nice"]:
         return "a higher priority than the worker's"
+    theirs, own = request.get("credentials", {}), warm.state["credentials"]
+    differing = sorted(key for key in theirs.keys() | own.keys() if theirs.get(key) != own.get(key))
+    if differing:
+        return f"its {', '.join(differing)} differ from the worker's (a fork cannot take them on)"
     return None
 
 
