@@ -22,8 +22,9 @@ job's arguments, working folder, environment, umask, resource limits and nicenes
 reproduce, the worker refuses, and the job runs in its own process: another interpreter or package, code
 edited on disk since the worker loaded it, variables that Python or the stages read when they start
 (PYTHON*, the thread counts of the BLAS and numba, the locale, the dynamic loader's LD_*, glibc's
-GLIBC_TUNABLES and MALLOC_*), or a resource limit a fork cannot take on (an address-space, data or stack
-limit, or a limit above the worker's own).
+GLIBC_TUNABLES and MALLOC_*), a resource limit a fork cannot take on (an address-space, data or stack
+limit, or a limit above the worker's own), or other credentials than the worker's (group ids,
+capabilities, mount or user namespace: :func:`credentials`).
 
 No other user can get a job served, nor serve one. The socket (mode 0600) lives in a folder only this
 user can enter (mode 0700), in ``XDG_RUNTIME_DIR`` where that is this user's alone, else in the temporary
