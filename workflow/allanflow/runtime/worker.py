@@ -230,13 +230,13 @@ def credentials() -> dict:
 def private_socket(path: str) -> bool:
     """Whether ``path`` is a socket of this user in a folder of this user that no one else may enter
     or write (so no other user can have put it there)."""
+    if not _owned_private_folder(os.path.dirname(path) or "."):
+        return False
     try:
-        folder, sock = os.lstat(os.path.dirname(path) or "."), os.lstat(path)
+        sock = os.lstat(path)
     except OSError:
         return False
-    uid = os.geteuid()
-    folder_private = stat.S_ISDIR(folder.st_mode) and folder.st_uid == uid and not folder.st_mode & 0o077
-    return folder_private and stat.S_ISSOCK(sock.st_mode) and sock.st_uid == uid
+    return stat.S_ISSOCK(sock.st_mode) and sock.st_uid == os.geteuid()
 
 
 def peer_uid(conn: socket.socket) -> int | None:
