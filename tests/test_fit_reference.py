@@ -52,14 +52,24 @@ def test_point_fit_matches_a_plain_weighted_nnls(terms, hours, rate):
     assert np.array_equal(fit.theta > 0, expected > 0)
 
 
-def test_batched_nnls_matches_scipy_one_problem_at_a_time():
+GUESSES = {
+    "none": None,
+    "the truth": np.array([1e-8, 5e-6, 2e-8, 2e-10, 1e-13]),
+    "every term": np.ones(5),
+    "no term": np.zeros(5),
+    "per problem": np.random.default_rng(3).uniform(-1, 1, (80, 5)),
+}
+
+
+@pytest.mark.parametrize("guess", GUESSES.values(), ids=GUESSES)
+def test_batched_nnls_matches_scipy_one_problem_at_a_time(guess):
     rng = np.random.default_rng(7)
     tau = np.geomspace(0.01, 3600, 50)
     basis = design(tau)
     theta = np.array([1e-8, 5e-6, 2e-8, 2e-10, 1e-13])
     draws = (basis @ theta) * rng.chisquare(20, (80, tau.size)) / 20  # many draws put some terms at 0
     sigma = draws * rng.uniform(0.1, 0.5, (80, 1))
-    batch = nnls_batch(basis, draws, sigma)
+    batch = nnls_batch(basis, draws, sigma, guess=guess)
     for x, d, s in zip(batch, draws, sigma):
         a = basis / s[:, None]
         norms = np.linalg.norm(a, axis=0)

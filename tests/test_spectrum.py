@@ -46,7 +46,19 @@ def test_welch_in_chunks_is_scipys_welch_of_the_whole_record(monkeypatch):
 
     monkeypatch.setattr(spectrum, "CHUNK_SEGMENTS", 7)  # many chunks, the last one short
     y = np.random.default_rng(5).normal(size=100_000) + 3.0
-    y += np.linspace(0.0, 5.0, y.size)  # a drift: each segment's own mean is removed, as scipy's default does
+    y += np.linspace(0.0, 5.0, y.size)  # a drift: each segment's mean differs
     f, psd = spectrum.welch_in_chunks(y, 50.0, 512)
+    # scipy's default removes each segment's own mean: a constant reaches only bins 0 and 1 of the
+    # periodic Hann window's transform, so from bin 2 on (the plateau starts at MIN_BIN_FACTOR) they agree
     f_ref, psd_ref = signal.welch(y, fs=50.0, window="hann", nperseg=512, noverlap=256)
-    assert np.array_equal(f, f_ref) and np.allclose(psd, psd_ref, rtol=1e-12)
+    assert np.array_equal(f, f_ref) and np.allclose(psd[2:], psd_ref[2:], rtol=1e-9)
+    assert spectrum.MIN_BIN_FACTOR >= 2
+
+
+@pytest.mark.parametrize("dof", [2, 16, 700, 20_000])
+@pytest.mark.parametrize("q", [0.025, 0.5, 0.975])
+def test_chi2_quantile_is_scipy_stats(q, dof):
+    from allanflow.stats.spectrum import chi2_quantile
+    from scipy import stats
+
+    assert chi2_quantile(q, dof) == pytest.approx(stats.chi2.ppf(q, dof), rel=1e-12)

@@ -71,6 +71,8 @@ PRELOAD = (
     "allanflow.qc.temperature",
     "allanflow.stats.allan",
     "allanflow.stats.fit",
+    "allanflow.stats.simulate",
+    "allanflow.stats.spectrum",
     "allanflow.export.estimators",
     "allanflow.report.session_page",
     "allanflow.report.comparison",
@@ -82,8 +84,11 @@ PRELOAD = (
     "pandera.backends.polars.checks",
     "pandera.backends.polars.components",
     "pandera.backends.polars.container",
+    "pandera.backends.polars.parsers",
     "pandera.backends.register_checks",
     "scipy.optimize",
+    "scipy.signal",  # the fit's spectral cross-check (Welch)
+    "allanflow.runtime.config",  # the export's defaults (and jsonschema)
     "matplotlib.backends.backend_agg",
     "jinja2",
     "encodings.unicode_escape",

@@ -384,12 +384,13 @@ def _profile_theta(w: Weighted, avar, j: int, value: float) -> np.ndarray:
     return _Profile(w, avar, j).theta_at(value).copy()
 
 
-def _profile_thetas(w: Weighted, rows: np.ndarray, j: int, value: float) -> np.ndarray:
-    """:func:`_profile_theta` of each row of ``rows`` (B, n): the fits (B, p)."""
+def _profile_thetas(w: Weighted, rows: np.ndarray, j: int, value: float, near: np.ndarray) -> np.ndarray:
+    """:func:`_profile_theta` of each row of ``rows`` (B, n): the fits (B, p), each tried first on the
+    face of ``near`` (p,), a fit close to them."""
     others, _ = w.holding(j)
     thetas = np.empty((len(rows), w.basis.shape[1]))
     held = rows - w.basis[:, j] * value
-    thetas[:, others] = nnls_batch(w.basis[:, others], held, np.broadcast_to(w.sigma, held.shape))
+    thetas[:, others] = nnls_batch(w.basis[:, others], held, np.broadcast_to(w.sigma, held.shape), guess=near[others])
     thetas[:, j] = value
     return thetas
 
@@ -488,7 +489,10 @@ def profile_intervals(fit: PointFit, ratios: np.ndarray) -> dict[str, dict]:
     draws = model * ratios
     best = refit_wrss(fit, ratios)
     excess = np.column_stack(
-        [_rows_wrss(basis, draws, sigma, _profile_thetas(w, draws, j, theta[j])) - best for j in range(len(TERMS))]
+        [
+            _rows_wrss(basis, draws, sigma, _profile_thetas(w, draws, j, theta[j], theta)) - best
+            for j in range(len(TERMS))
+        ]
     )
     thresholds = np.percentile(excess, 100 * CONFIDENCE, axis=0)
     best = _wrss(basis, fit.avar, sigma, theta)
@@ -545,20 +549,20 @@ def _threshold_at(fit: PointFit, ratios: np.ndarray, j: int, world: np.ndarray) 
     draws = (basis @ world) * ratios  # (n_boot, n_tau)
     rel = np.sqrt(2.0 / fit.edf)
     sigma = draws * rel
-    theta = nnls_batch(basis, draws, sigma)
+    theta = nnls_batch(basis, draws, sigma, guess=world)
     for _ in range(IRLS_ROUNDS):
         model = theta @ basis.T
         sigma = np.where(model > 0, model, draws) * rel
-        theta = nnls_batch(basis, draws, sigma)
+        theta = nnls_batch(basis, draws, sigma, guess=theta)
     best = _rows_wrss(basis, draws, sigma, theta)
     others = [i for i in range(basis.shape[1]) if i != j]
     held = draws - basis[:, j] * world[j]
-    rest = nnls_batch(basis[:, others], held, sigma)
+    rest = nnls_batch(basis[:, others], held, sigma, guess=theta[:, others])
     profile = _rows_wrss(basis[:, others], held, sigma, rest)
     return float(np.percentile(profile - best, 100 * CONFIDENCE))
 
 
-def nnls_batch(basis: np.ndarray, b: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+def nnls_batch(basis: np.ndarray, b: np.ndarray, sigma: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
     """Many weighted non-negative least-squares problems over one basis.
 
     Parameters
@@ -567,6 +571,9 @@ def nnls_batch(basis: np.ndarray, b: np.ndarray, sigma: np.ndarray) -> np.ndarra
         Shape (n, p), p small (the model's five columns or fewer).
     b, sigma : numpy.ndarray
         Shape (B, n): each row one problem's data and the points' standard deviations (units of b).
+    guess : numpy.ndarray, optional
+        Shape (B, p) or (p,): a fit near each problem's (a previous round's, the simulated truth); only
+        which of its entries are positive is used, as the face tried first.
 
     Returns
     -------
@@ -575,53 +582,53 @@ def nnls_batch(basis: np.ndarray, b: np.ndarray, sigma: np.ndarray) -> np.ndarra
 
     Notes
     -----
-    Exact for few columns: the optimum is the unconstrained minimiser on its own face of the orthant
-    (the columns left free). The faces are solved from the normal equations of the column-scaled
-    problem, largest first, and a problem is done at the first face whose minimiser is feasible and
-    satisfies the Karush-Kuhn-Tucker conditions (no column left out lowers the objective), which for this
-    convex problem is the optimum (Lawson & Hanson 1974, ch. 23).
-    tests/test_fit_reference.py holds it to :func:`scipy.optimize.nnls` one problem at a time.
+    Each problem's columns are scaled to unit norm. With a ``guess``, all problems are first solved at
+    once on their guessed faces (the columns left free): a solution that is feasible and satisfies the
+    Karush-Kuhn-Tucker conditions (no column left out lowers the objective) is, for this convex
+    problem, the optimum (Lawson & Hanson 1974, ch. 23). The bootstrap's refits mostly keep the support
+    of the fit they start from, so few problems remain; those, and all of them without a guess, go to
+    :func:`scipy.optimize.nnls` one at a time. tests/test_fit_reference.py holds the result, with and
+    without guesses, to :func:`scipy.optimize.nnls`.
     """
+    from scipy.optimize import nnls
+
     a = basis[None, :, :] / sigma[:, :, None]
     scale = np.linalg.norm(a, axis=1)  # (B, p)
     scale[scale == 0] = 1.0
     a = a / scale[:, None, :]
-    gram = np.matmul(a.transpose(0, 2, 1), a)
-    rhs = np.matmul(a.transpose(0, 2, 1), (b / sigma)[:, :, None])[:, :, 0]
-    n_batch, p = rhs.shape
-    best, best_value = np.zeros((n_batch, p)), np.zeros(n_batch)  # x = 0: objective 0
-    todo = np.flatnonzero(np.any(rhs > 0, axis=1))  # x = 0 is optimal where no column points uphill
-    for index in reversed(_faces_by_size(p)):  # (faces, k): the faces of one size, largest first
-        if todo.size == 0:
-            break
-        g = gram[todo][:, index[:, :, None], index[:, None, :]].transpose(1, 0, 2, 3)  # (faces, todo, k, k)
-        c = rhs[todo][:, index].transpose(1, 0, 2)  # (faces, todo, k)
-        x = _solve_stack(g.reshape(-1, *g.shape[2:]), c.reshape(-1, c.shape[2])).reshape(c.shape)
-        full = np.zeros((len(index), todo.size, p))
-        np.put_along_axis(full, np.broadcast_to(index[:, None, :], x.shape), x, axis=2)
-        value = np.where(np.all(x > 0, axis=2), -np.sum(c * x, axis=2), np.inf)  # x'Gx - 2 rhs'x there
-        # the optimum: feasible, and no column left out would lower the objective (KKT)
-        gradient = np.matmul(gram[todo], full[..., None])[..., 0] - rhs[todo]
-        optimal = np.isfinite(value) & np.all((gradient >= -KKT_TOLERANCE) | (full > 0), axis=2)
-        lowest = np.argmin(np.where(optimal, value, np.inf), axis=0)
-        take = np.isfinite(value[lowest, np.arange(todo.size)]) & optimal[lowest, np.arange(todo.size)]
-        better = np.min(value, axis=0) < best_value[todo]  # kept for the problems no face proves optimal
-        pick = np.where(take, lowest, np.argmin(value, axis=0))
-        update = take | better
-        best[todo[update]] = full[pick[update], np.flatnonzero(update)]
-        best_value[todo[update]] = value[pick[update], np.flatnonzero(update)]
-        todo = todo[~take]
-    return best / scale
+    data = b / sigma
+    n_batch, p = scale.shape
+    x = np.zeros((n_batch, p))
+    todo = np.arange(n_batch)
+    if guess is not None:
+        solved, on_faces = _solve_on_guessed_faces(a, data, np.broadcast_to(guess, x.shape) > 0)
+        x[solved] = on_faces[solved]
+        todo = np.flatnonzero(~solved)
+    for i in todo:
+        x[i] = nnls(a[i], data[i], maxiter=50 * p)[0]
+    return x / scale
 
 
 KKT_TOLERANCE = 1e-12  # of the column-scaled gradient (columns of unit norm, data of order 1 per point)
 
 
-@functools.cache
-def _faces_by_size(p: int) -> tuple[np.ndarray, ...]:
-    """The faces of the non-negative orthant of R^p (the columns left free), grouped by size: per size an
-    array (faces, size) of their columns."""
-    return tuple(np.array(list(itertools.combinations(range(p), k))) for k in range(1, p + 1))
+def _solve_on_guessed_faces(a: np.ndarray, data: np.ndarray, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each problem min |a x - data| (a: (B, n, p), columns of unit norm; data: (B, n)) solved with
+    only its columns ``free`` (B, p) non-zero: whether that solution is the non-negative optimum
+    (feasible and the KKT conditions hold), and the solutions (B, p)."""
+    gram = np.matmul(a.transpose(0, 2, 1), a)
+    rhs = np.matmul(a.transpose(0, 2, 1), data[:, :, None])[:, :, 0]
+    x = np.zeros(rhs.shape)
+    code = free @ (1 << np.arange(free.shape[1]))  # a face as the bits of its free columns
+    for face in np.unique(code):
+        columns = np.flatnonzero(free[np.argmax(code == face)])
+        mine = np.flatnonzero(code == face)
+        if columns.size:
+            g = gram[mine][:, columns[:, None], columns[None, :]]
+            x[mine[:, None], columns[None, :]] = _solve_stack(g, rhs[mine][:, columns])
+    gradient = np.matmul(gram, x[:, :, None])[:, :, 0] - rhs
+    feasible = np.all((x > 0) == free, axis=1)
+    return feasible & np.all((gradient >= -KKT_TOLERANCE) | free, axis=1), x
 
 
 def _solve_stack(g: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -967,7 +974,7 @@ def refit_wrss(fit: PointFit, ratios: np.ndarray) -> np.ndarray:
     distribution when the model holds)."""
     draws = fit.model * ratios
     sigma = np.broadcast_to(fit.sigma, draws.shape)
-    return _rows_wrss(fit.basis, draws, sigma, nnls_batch(fit.basis, draws, sigma))
+    return _rows_wrss(fit.basis, draws, sigma, nnls_batch(fit.basis, draws, sigma, guess=fit.theta))
 
 
 def goodness_of_fit(fit: PointFit, ratios: np.ndarray) -> dict:
