@@ -142,7 +142,7 @@ def built(tmp_path_factory, repo):
 def assert_every_stage_job_served(results: Path) -> list[str]:
     """Every stage job of the run (one ``benchmark:`` file each) has its line in the worker's log, with
     exit status 0; returns the lines."""
-    from allanflow.runtime.worker import COMMANDS
+    from allanflow.runtime.job_client import COMMANDS
 
     lines = (results / "logs" / "worker.log").read_text().splitlines()
     assert lines and all("\texit 0\t" in line for line in lines), lines

@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 import slurm
 import yaml
-from allanflow.runtime.worker import COMMANDS
-from allanflow.runtime.worker import ENV as WORKER_ENV
+from allanflow.runtime.job_client import COMMANDS
+from allanflow.runtime.job_client import ENV as WORKER_ENV
 from allanflow.stats.simulate import PROFILES, simulate_session
 from allanflow.study.recordings import write_beedata, write_mpu6050_log
 

@@ -17,7 +17,7 @@ import time
 
 import pytest
 from allanflow.contracts import QC
-from allanflow.runtime import worker
+from allanflow.runtime import job_client, worker
 from allanflow.stats.fit import write_failed
 
 SETTINGS = {
@@ -118,8 +118,8 @@ def test_a_worker_of_another_package_refuses_the_job(served):
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
         sock.connect(path)
         request = {"argv": ["export"], "cwd": "/", "env": {}, "identity": "another package"}
-        socket.send_fds(sock, [worker._frame(request)], [0, 1, 2])
-        assert "refused" in worker._read_frame(sock)
+        socket.send_fds(sock, [job_client.frame(request)], [0, 1, 2])
+        assert "refused" in job_client.read_frame(sock)
     assert "refused" in wait_for_line(log, before + 1)[-1]  # logged before the next test counts lines
 
 
@@ -160,10 +160,13 @@ def test_the_console_script_asks_the_worker_before_importing_anything_heavy():
     def modules(imports: str) -> set[str]:
         code = f"import sys{imports}; print(' '.join(sys.modules))"
         loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-        return {m.split(".")[0] for m in loaded.split() if m.split(".")[0] not in sys.stdlib_module_names}
+        return {m.split(".")[0] for m in loaded.split()}
 
     interpreter = modules("")  # what the interpreter's site itself loads (.pth files)
-    assert modules(", allanflow.cli, allanflow.runtime.worker") - interpreter == {"allanflow"}
+    client = modules(", allanflow.cli, allanflow.runtime.job_client") - interpreter
+    assert {m for m in client if m not in sys.stdlib_module_names} == {"allanflow"}
+    # nor the standard library's heavier modules, which only a job running in its own process needs
+    assert not client & {"logging", "threading", "dataclasses", "inspect", "traceback"}
 
 
 def test_a_served_job_writes_its_files_with_the_jobs_umask(served, tmp_path):
@@ -225,7 +228,7 @@ def test_a_job_with_other_start_up_variables_runs_in_its_own_process(served, tmp
 
 
 def test_a_worker_refuses_every_job_once_its_package_changed_on_disk():
-    own = worker.process_state()
+    own = job_client.process_state()
     warm = worker.Warm(worker.identity(), worker.startup_variables(os.environ), worker.code_version(), own)
     request = {"identity": worker.identity(), **own}
     assert worker.refusal(request, warm) is None
@@ -248,7 +251,7 @@ def state_with_other_groups() -> dict:
             os.close(read)
             os.setgroups([])
             os.setresgid(12345, 12345, 12345)
-            os.write(write, json.dumps(worker.process_state()).encode())
+            os.write(write, json.dumps(job_client.process_state()).encode())
         finally:
             os._exit(0)
     os.close(write)
@@ -260,7 +263,7 @@ def state_with_other_groups() -> dict:
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="changing one's group ids needs root")
 def test_a_job_with_other_group_ids_is_refused_as_a_fork_cannot_take_them_on():
-    own = worker.process_state()
+    own = job_client.process_state()
     warm = worker.Warm(worker.identity(), worker.startup_variables(os.environ), worker.code_version(), own)
     request = {"identity": worker.identity(), **own, "credentials": state_with_other_groups()["credentials"]}
     differing = "gid, groups" if os.getgroups() else "gid"  # the child has no supplementary group left
@@ -268,7 +271,7 @@ def test_a_job_with_other_group_ids_is_refused_as_a_fork_cannot_take_them_on():
 
 
 def test_the_credentials_hold_what_a_process_may_do_beyond_its_user():
-    credentials = worker.process_state()["credentials"]
+    credentials = job_client.process_state()["credentials"]
     assert credentials["gid"] == os.getegid() and credentials["groups"] == sorted(os.getgroups())
     if os.path.exists("/proc/self/status"):
         assert any(line.startswith("CapEff") for line in credentials["privileges"])
@@ -302,16 +305,16 @@ def test_a_world_writable_temporary_folder_without_the_sticky_bit_gets_no_worker
 
 def test_a_job_connects_only_to_a_socket_in_a_private_folder_of_its_user(served, tmp_path):
     path, *_ = served
-    assert worker.private_socket(path)
+    assert job_client.private_socket(path)
     folder = tmp_path / "open"
     folder.mkdir(mode=0o755)
     folder.chmod(0o755)
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(str(folder / "socket"))
     try:
-        assert not worker.private_socket(str(folder / "socket"))
+        assert not job_client.private_socket(str(folder / "socket"))
         folder.chmod(0o700)
-        assert worker.private_socket(str(folder / "socket"))
+        assert job_client.private_socket(str(folder / "socket"))
     finally:
         listener.close()
 
@@ -374,8 +377,8 @@ def test_a_malformed_request_is_refused_and_the_worker_goes_on(served, tmp_path)
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
         sock.connect(path)
         request = {"argv": ["export"], "identity": worker.identity()}  # no environment, limits, umask...
-        socket.send_fds(sock, [worker._frame(request)], [0, 1, 2])
-        assert worker._read_frame(sock) == {"refused": "a malformed request"}
+        socket.send_fds(sock, [job_client.frame(request)], [0, 1, 2])
+        assert job_client.read_frame(sock) == {"refused": "a malformed request"}
     assert wait_for_line(log, before + 1)[before:] == ["export\t\trefused: a malformed request"]
     job, err, added = served_once(served, tmp_path, "after", path)
     assert job.returncode == 0 and "\texit 0\t" in added[0], err
@@ -576,7 +579,7 @@ def exit_status(pid: int) -> int:
 
 @needs_root
 def test_a_connection_of_another_user_is_closed_and_nothing_is_served(tmp_path, monkeypatch):
-    own = worker.process_state()
+    own = job_client.process_state()
     warm = worker.Warm(worker.identity(), worker.startup_variables(os.environ), worker.code_version(), own)
     monkeypatch.setattr(worker, "WARM", warm)
     request = {"argv": ["export"], "identity": worker.identity(), **own}
@@ -592,8 +595,8 @@ def test_a_connection_of_another_user_is_closed_and_nothing_is_served(tmp_path, 
             sock.settimeout(30)
             sock.connect(address)
             try:
-                socket.send_fds(sock, [worker._frame(request)], [0, 1, 2])
-                answer = worker._read_frame(sock)
+                socket.send_fds(sock, [job_client.frame(request)], [0, 1, 2])
+                answer = job_client.read_frame(sock)
             except ConnectionError:  # closed with the request unread
                 answer = None
             return 0 if answer is None else 1
@@ -631,9 +634,9 @@ def test_a_job_hands_nothing_to_a_socket_another_user_listens_on(tmp_path, monke
     fake = as_other_user(listen_and_count)
     try:
         assert os.read(ready_read, 1) == b"1"
-        assert worker.private_socket(str(path))
+        assert job_client.private_socket(str(path))
         monkeypatch.setenv(worker.ENV, str(path))
-        assert worker.forward(["export"]) is None  # the job runs itself
+        assert job_client.forward(["export"]) is None  # the job runs itself
     finally:
         listener.close()
         assert exit_status(fake) == 0

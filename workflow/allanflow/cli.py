@@ -8,61 +8,62 @@ log and leaves no partial file, so that a rerun recomputes it.
 
 from __future__ import annotations
 
+# the standard library's heavier modules (logging, json, traceback) are imported where they are used:
+# a served job's process (see main) imports only what asking the run's worker takes
 import argparse
-import functools
-import json
-import logging
 import os
 import sys
-import traceback
 
 from allanflow import __version__
 
-log = logging.getLogger("allanflow")
+
+def info(message: str, *args) -> None:
+    """One line of the stage's log: ``INFO allanflow: <message>`` (``args`` as :mod:`logging` takes them)."""
+    import logging
+
+    logging.getLogger("allanflow").info(message, *args)
 
 
 def cmd_ingest(a) -> None:
     from allanflow.ingest import raw_logs
 
     meta = raw_logs.run(a.raw, a.settings, a.samples, a.rejects)
-    log.info(
-        "ingest %s: %s, %s samples, %s rejects", a.raw, meta["status"], meta.get("n_samples"), meta.get("n_rejects")
-    )
+    info("ingest %s: %s, %s samples, %s rejects", a.raw, meta["status"], meta.get("n_samples"), meta.get("n_rejects"))
 
 
 def cmd_checks(a) -> None:
     from allanflow.qc import checks
 
     result = checks.run(a.samples, a.settings, a.out)
-    log.info("checks: %s", result.status)
+    info("checks: %s", result.status)
 
 
 def cmd_trim(a) -> None:
     from allanflow.qc import trim
 
     qc = trim.run(a.samples, a.checks, a.settings, a.trimmed, a.qc)
-    log.info("trim: %s, warm-up %s s, %s samples kept", qc.status, qc.warmup_s, qc.n_samples)
+    info("trim: %s, warm-up %s s, %s samples kept", qc.status, qc.warmup_s, qc.n_samples)
 
 
 def cmd_allan(a) -> None:
     from allanflow.stats import allan
 
     meta = allan.run(a.trimmed, a.qc, a.settings, a.out, threads=a.threads, kinds_out=a.kinds_out)
-    log.info("allan: %s", meta.status)
+    info("allan: %s", meta.status)
 
 
 def cmd_fit(a) -> None:
     from allanflow.stats import fit
 
     noise = fit.run(a.allan, a.qc, a.settings, a.noise, trimmed_path=a.trimmed, theo1_path=a.theo1 or None)
-    log.info("fit: %s", noise.status)
+    info("fit: %s", noise.status)
 
 
 def cmd_export(a) -> None:
     from allanflow.export import estimators
 
     for path in estimators.run(a.noise, a.qc, a.settings, a.out_dir):
-        log.info("export: %s", path)
+        info("export: %s", path)
 
 
 def cmd_summary(a) -> int:
@@ -88,6 +89,8 @@ def cmd_compare(a) -> None:
 
 
 def cmd_worker(a) -> None:
+    import functools
+
     from allanflow.runtime import worker
 
     worker.serve(a.socket, functools.partial(main, forward=False), a.log)
@@ -326,6 +329,8 @@ def remove_partials(args) -> None:
 
 def fault_summary(err: Exception, stage: str) -> str:
     """The last line after a fault's traceback: what failed, and that the input is not to blame."""
+    import traceback
+
     if isinstance(err, ImportError) and "failed to map segment" in "".join(traceback.format_exception(err)):
         return f"out of memory loading a library (the loader's mmap failed); {memory_budget(stage)}"
     return "failed (traceback above); not a problem of the input"
@@ -356,6 +361,8 @@ def panic_summary(err: BaseException, stage: str) -> str:
             return f"{advice} ({message})"
     if "memory" in lowered or "alloc" in lowered:
         return f"out of memory ({message}); {memory_budget(stage)}"
+    import traceback
+
     traceback.print_exception(err)
     return f"a library failed ({message}; traceback above); not a problem of the input"
 
@@ -404,6 +411,8 @@ def address_space_warning(stage: str) -> str | None:
 
 
 def _json_arg(text: str) -> dict:
+    import json
+
     try:
         value = json.loads(text)
     except json.JSONDecodeError as err:
@@ -609,11 +618,13 @@ def main(argv: list[str] | None = None, forward: bool = True) -> int:
     this process, asked before anything heavy is imported (this module imports the standard library only);
     where the worker refuses it, it runs here. ``forward=False`` is the warm copy's own call."""
     if forward and os.environ.get("ALLANFLOW_WORKER", "off") != "off":
-        from allanflow.runtime.worker import forward as run_in_worker
+        from allanflow.runtime.job_client import forward as run_in_worker
 
         code = run_in_worker(sys.argv[1:] if argv is None else argv)
         if code is not None:
             return code
+    import logging
+
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     args = parser().parse_args(argv)
     from allanflow.errors import ConfigError, InputError
@@ -649,6 +660,8 @@ def main(argv: list[str] | None = None, forward: bool = True) -> int:
         # a full disk, missing memory, a permission or a bug: not the data's fault, so no failed session
         # is written; the job fails, Snakemake removes its outputs and a rerun recomputes them
         remove_partials(args)
+        import traceback
+
         traceback.print_exc()
         print(f"allanflow {args.command}: {fault_summary(err, args.command)}", file=sys.stderr)
         return 1

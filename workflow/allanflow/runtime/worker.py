@@ -16,7 +16,7 @@ SIGTERM on Ctrl-C); a child whose job process has gone (killed with SIGKILL) ter
 no worker answers, or one that runs other code, the command runs in its own process as always: the
 worker only ever saves time.
 
-The job's side is the ordinary console script (:func:`allanflow.cli.main`), which asks the worker before
+The job's side is the ordinary console script (:func:`allanflow.cli.main`, through :mod:`allanflow.runtime.job_client`), which asks the worker before
 it imports anything heavy. A served job is indistinguishable from its own process: the child takes the
 job's arguments, working folder, environment, umask, resource limits and niceness. What a child cannot
 reproduce, the worker refuses, and the job runs in its own process: another interpreter or package, code
@@ -56,8 +56,18 @@ import threading
 import time
 from dataclasses import dataclass
 
-ENV = "ALLANFLOW_WORKER"  # the socket's path, in the environment of every job of the run ("off": none)
-COMMANDS = ("ingest", "checks", "trim", "allan", "fit", "export", "report", "compare")
+from allanflow.runtime.job_client import (
+    ENV,
+    PASSED_SIGNALS,
+    frame,
+    identity,
+    owned_private_folder,
+    peer_uid,
+    private_socket,
+    process_state,
+    read_exactly,
+)
+
 # what the stage commands import, loaded before the first fork (the stages import their heavy
 # dependencies inside functions, so importing the modules alone would leave most of the cost)
 PRELOAD = (
@@ -124,193 +134,16 @@ STARTUP_VARIABLES = (
     "GLIBC_TUNABLES",
     "MALLOC_",  # glibc's malloc, read at its first allocation: MALLOC_ARENA_MAX, MALLOC_PERTURB_...
 )
-# resource limits a child takes on (lowering its own, inherited from the worker); the address-space,
-# data and stack limits cannot be (the child already holds the worker's warm memory and stack), so a
-# job with one other than the worker's runs in its own process
-RLIMITS = (
-    "RLIMIT_FSIZE",
-    "RLIMIT_NOFILE",
-    "RLIMIT_CPU",
-    "RLIMIT_CORE",
-    "RLIMIT_NPROC",
-    "RLIMIT_MEMLOCK",
-    "RLIMIT_AS",
-    "RLIMIT_DATA",
-    "RLIMIT_STACK",
-    "RLIMIT_RSS",
-    "RLIMIT_LOCKS",
-    "RLIMIT_SIGPENDING",
-    "RLIMIT_MSGQUEUE",
-)
-RLIMITS = tuple(name for name in RLIMITS if hasattr(resource, name))
 FIXED_RLIMITS = ("RLIMIT_AS", "RLIMIT_DATA", "RLIMIT_STACK")
-PASSED_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT)
 POLL_S = 0.5  # how often the worker looks whether the run that started it is still alive
 STOP_WAIT_S = 10.0
 START_WAIT_S = 30.0  # for the worker's socket to listen: an interpreter's start and the CLI's imports
-REPLY_WAIT_S = 60.0  # for the child's pid: a child that starts later finds the job gone and ends
 REQUEST_WAIT_S = 10.0  # for a connected job's request: the worker serves one at a time
-
-
-def identity() -> str:
-    """The interpreter and package a process runs: a job is only served by a worker running the same."""
-    import allanflow
-
-    return json.dumps([sys.executable, os.path.dirname(os.path.abspath(allanflow.__file__))])
-
-
-# --- the job's side --------------------------------------------------------------------------------
-
-
-def forward(argv: list[str]) -> int | None:
-    """Run a stage command in the run's worker; its exit status, or None when no worker serves it
-    (none is running, its socket is not one of this user's private folders, or it refuses the job):
-    the caller then runs the command itself."""
-    path = os.environ.get(ENV)
-    if not path or path == "off" or not argv or argv[0] not in COMMANDS or not private_socket(path):
-        return None
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    sock.settimeout(REPLY_WAIT_S)  # a worker that does not answer is as good as none
-    try:
-        sock.connect(path)
-        if peer_uid(sock) != os.geteuid():  # the process listening is another user's: never hand it a job
-            raise ConnectionRefusedError
-        request = {"argv": argv, "identity": identity(), **process_state()}
-        socket.send_fds(sock, [_frame(request)], [0, 1, 2])
-        reply = _read_frame(sock)
-    except OSError:
-        sock.close()
-        return None
-    if not reply or "pid" not in reply:  # refused: see the worker's log for why
-        sock.close()
-        return None
-    sock.settimeout(None)  # the job takes as long as it takes
-    return _wait_for_child(sock, reply["pid"])
-
-
-def process_state() -> dict:
-    """What of this process a child must take on to behave as this process would: its folder,
-    environment, umask, resource limits, niceness and the signals it ignores; and its credentials
-    (:func:`credentials`), which a child cannot take on, so the worker compares them."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return {
-        "cwd": os.getcwd(),
-        "env": dict(os.environ),
-        "umask": mask,
-        "limits": {name: list(resource.getrlimit(getattr(resource, name))) for name in RLIMITS},
-        "nice": os.getpriority(os.PRIO_PROCESS, 0),
-        "ignored": [int(s) for s in PASSED_SIGNALS if signal.getsignal(s) == signal.SIG_IGN],
-        "credentials": credentials(),
-    }
-
-
-# the namespaces that decide what a process may do and which files it sees
-NAMESPACES = ("mnt", "user")
-# the lines of /proc/self/status that say what a process may do beyond its user id
-PRIVILEGE_LINES = ("CapInh", "CapPrm", "CapEff", "CapBnd", "CapAmb", "NoNewPrivs", "Seccomp")
-
-
-def credentials() -> dict:
-    """What a forked child cannot take on from a job, beside its user id: its group ids, capabilities,
-    no-new-privileges and seccomp modes, and its mount and user namespaces (Linux's /proc; a value the
-    system does not give is left out). A job whose credentials differ from the worker's is refused, so
-    that a process that gave up privileges never has its work done with the worker's. (Its CPU affinity
-    and cgroup are not compared: they decide where and how fast the work runs, never what it may read
-    or what it computes, and a SLURM group job's members run in other cgroups than its worker by design.)"""
-    out: dict = {"gid": os.getegid(), "groups": sorted(os.getgroups())}
-    try:
-        with open("/proc/self/status", encoding="ascii") as status:
-            out["privileges"] = [line.strip() for line in status if line.startswith(PRIVILEGE_LINES)]
-    except OSError:
-        pass
-    for name in NAMESPACES:
-        try:
-            out[f"ns_{name}"] = os.readlink(f"/proc/self/ns/{name}")
-        except OSError:
-            pass
-    return out
-
-
-def private_socket(path: str) -> bool:
-    """Whether ``path`` is a socket of this user in a folder of this user that no one else may enter
-    or write (so no other user can have put it there)."""
-    if not _owned_private_folder(os.path.dirname(path) or "."):
-        return False
-    try:
-        sock = os.lstat(path)
-    except OSError:
-        return False
-    return stat.S_ISSOCK(sock.st_mode) and sock.st_uid == os.geteuid()
-
-
-def peer_uid(conn: socket.socket) -> int | None:
-    """The effective user id of the process at the other end of a Unix socket (for a listening socket's
-    client: of the process that called listen; for an accepted connection: of the one that connected);
-    None where the system does not say (SO_PEERCRED is Linux's), which no check accepts."""
-    try:
-        credentials = conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
-    except (AttributeError, OSError):
-        return None
-    _pid, uid, _gid = struct.unpack("3i", credentials)
-    return uid
 
 
 def startup_variables(env: dict[str, str]) -> dict[str, str]:
     """The variables of ``env`` that Python or the stages read when they start (STARTUP_VARIABLES)."""
     return {name: value for name, value in env.items() if name.startswith(STARTUP_VARIABLES)}
-
-
-def _wait_for_child(sock: socket.socket, pid: int) -> int:
-    """The child's exit status; the signals this process gets are passed on to the child."""
-
-    def pass_on(signum, frame):
-        try:
-            os.kill(pid, signum)
-        except ProcessLookupError:
-            pass
-
-    for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT):
-        signal.signal(signum, pass_on)
-    try:
-        reply = _read_frame(sock)
-    except OSError:
-        reply = None
-    if reply is None or "exit" not in reply:
-        print(
-            f"allanflow: the worker's process {pid} running this job ended without an exit status "
-            "(killed by a signal?)",
-            file=sys.stderr,
-        )
-        return 1
-    return int(reply["exit"])
-
-
-def _frame(message: dict) -> bytes:
-    body = json.dumps(message).encode()
-    return struct.pack("!I", len(body)) + body
-
-
-def _read_frame(sock: socket.socket) -> dict | None:
-    """One length-prefixed JSON message, or None at the end of the stream."""
-    head = _read_exactly(sock, 4)
-    if head is None:
-        return None
-    body = _read_exactly(sock, struct.unpack("!I", head)[0])
-    return None if body is None else json.loads(body)
-
-
-def _read_exactly(sock: socket.socket, n: int) -> bytes | None:
-    data = b""
-    while len(data) < n:
-        try:
-            chunk = sock.recv(n - len(data))
-        except InterruptedError:
-            continue
-        if not chunk:
-            return None
-        data += chunk
-    return data
 
 
 # --- the worker's side -----------------------------------------------------------------------------
@@ -537,7 +370,7 @@ def _accept(listener: socket.socket, running: dict, run_command, log=None) -> No
         for fd in fds:
             os.close(fd)
         try:
-            conn.sendall(_frame({"refused": why}))
+            conn.sendall(frame({"refused": why}))
         except OSError:
             pass
         conn.close()
@@ -564,7 +397,7 @@ def _parse_request(conn: socket.socket, first: bytes) -> dict | None:
     size = struct.unpack("!I", first[:4])[0]
     body = first[4:]
     if len(body) < size:
-        rest = _read_exactly(conn, size - len(body))
+        rest = read_exactly(conn, size - len(body))
         if rest is None:
             return None
         body += rest
@@ -583,7 +416,7 @@ def _run_child(conn: socket.socket, fds: list[int], request: dict, run_command) 
             os.close(fd)
         become(request)
         try:
-            conn.sendall(_frame({"pid": os.getpid()}))
+            conn.sendall(frame({"pid": os.getpid()}))
         except OSError:  # the job's process is gone: it stopped waiting and ran the command itself
             os._exit(1)
         threading.Thread(target=_end_with_job, args=(conn, done), daemon=True).start()
@@ -599,7 +432,7 @@ def _run_child(conn: socket.socket, fds: list[int], request: dict, run_command) 
             sys.stdout.flush()
             sys.stderr.flush()
             done.set()
-            conn.sendall(_frame({"exit": code}))
+            conn.sendall(frame({"exit": code}))
         except BaseException:
             pass
         os._exit(code)
@@ -803,7 +636,7 @@ def _choose_socket_base() -> tuple[str | None, str]:
     import tempfile
 
     runtime = os.environ.get("XDG_RUNTIME_DIR")
-    if runtime and _owned_private_folder(runtime) and replaceable_by(runtime) is None:
+    if runtime and owned_private_folder(runtime) and replaceable_by(runtime) is None:
         return os.path.realpath(runtime), ""
     base = tempfile.gettempdir()
     why = replaceable_by(base)
@@ -833,14 +666,6 @@ def replaceable_by(folder: str) -> str | None:
     return None
 
 
-def _owned_private_folder(path: str) -> bool:
-    try:
-        info = os.lstat(path)
-    except OSError:
-        return False
-    return stat.S_ISDIR(info.st_mode) and info.st_uid == os.geteuid() and not info.st_mode & 0o077
-
-
 def remove_stale_folders(base: str) -> list[str]:
     """Remove the worker folders in ``base`` that are this user's and whose run has gone (its process,
     named in run.pid, no longer exists; a folder without one: its socket answers no more and it is
@@ -854,7 +679,7 @@ def remove_stale_folders(base: str) -> list[str]:
         return removed
     for name in names:
         folder = os.path.join(base, name)
-        if _owned_private_folder(folder) and not _run_alive(folder):
+        if owned_private_folder(folder) and not _run_alive(folder):
             shutil.rmtree(folder, ignore_errors=True)
             removed.append(folder)
     return removed
@@ -911,5 +736,5 @@ def stop(worker: Worker | None) -> None:
     except subprocess.TimeoutExpired:
         worker.process.kill()
         worker.process.wait()
-    if _owned_private_folder(worker.folder):  # never what another user put in its place
+    if owned_private_folder(worker.folder):  # never what another user put in its place
         shutil.rmtree(worker.folder, ignore_errors=True)
