@@ -16,8 +16,8 @@ SIGTERM on Ctrl-C); a child whose job process has gone (killed with SIGKILL) ter
 no worker answers, or one that runs other code, the command runs in its own process as always: the
 worker only ever saves time.
 
-The job's side is the ordinary console script (:func:`allanflow.cli.main`, through :mod:`allanflow.runtime.job_client`), which asks the worker before
-it imports anything heavy. A served job is indistinguishable from its own process: the child takes the
+The job's side is the ordinary console script (:func:`allanflow.cli.main`, through
+:mod:`allanflow.runtime.job_client`), which asks the worker before it imports anything heavy. A served job is indistinguishable from its own process: the child takes the
 job's arguments, working folder, environment, umask, resource limits and niceness. What a child cannot
 reproduce, the worker refuses, and the job runs in its own process: another interpreter or package, code
 edited on disk since the worker loaded it, variables that Python or the stages read when they start
