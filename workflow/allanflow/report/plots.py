@@ -14,7 +14,7 @@ import matplotlib
 import numpy as np
 import polars as pl
 from matplotlib.figure import Figure  # not pyplot: no GUI state to keep, and half a second less per job
-from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullLocator
+from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, MaxNLocator, NullLocator
 
 from allanflow.domain import TERMS, kind_of
 
@@ -38,7 +38,17 @@ MAX_COLUMNS = 1000  # points per plotted series: min/max per pixel column of a ~
 # measures every tick label of the panel once more at each draw
 TITLE_Y = 1.0
 
-matplotlib.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3, "svg.hashsalt": "allanflow"})
+# a linear axis' labels below 10⁻³ or from 10⁴ are written over a common power of ten (1e−4 atop the
+# axis), not as 0.0001 or 0.00005
+matplotlib.rcParams.update(
+    {
+        "font.size": 9,
+        "axes.grid": True,
+        "grid.alpha": 0.3,
+        "svg.hashsalt": "allanflow",
+        "axes.formatter.limits": (-3, 4),
+    }
+)
 
 
 def panels(rows: int, cols: int, width: float, height: float, **kwargs) -> tuple[Figure, np.ndarray]:
@@ -74,12 +84,16 @@ def grid(axes: int, panel_width: float, panel_height: float) -> tuple:
 
 
 TIME_ROW, WARMUP_ROW = 1.4, 1.3  # inches of a channel's panel in the time series, in the warm-up
-ADEV_PANEL, TEMPERATURE_PANEL = (3.6, 3.0), (3.6, 2.6)  # inches of an axis' panel (width, height)
+ADEV_PANEL, TEMPERATURE_PANEL = (3.6, 3.0), (4.8, 3.0)  # inches (width, height): an axis' panel, a kind's
 RESIDUALS = (1, 1, 10, 2.8)
 DPI = 90
 # zlib level of the PNGs: flat colours on white pack at level 3 to within 3 % of level 6 (PIL's
 # default) in two thirds of its time (encoding is 30-50 ms a figure either way)
 PNG_COMPRESS_LEVEL = 3
+LINEAR_BINS = 5  # at most this many intervals between the labelled ticks of a linear axis
+# of a stacked panel's y axis (about an inch high): three or four labels read as well as five or six,
+# and each label is a text, the costliest thing a figure draws (a few ms each with matplotlib >= 3.11)
+STACKED_BINS = 4
 
 
 def png(
@@ -90,8 +104,10 @@ def png(
     top: float = 0.3,
     gap_x: float = 0.0,
     gap_y: float = 0.0,
+    y_bins: int = LINEAR_BINS,
 ) -> bytes:
-    """The figure as PNG bytes, laid out with fixed margins and gaps between panels (inches).
+    """The figure as PNG bytes, laid out with fixed margins and gaps between panels (inches), a linear
+    y axis ticked at most ``y_bins`` intervals apart.
 
     Fixed, not "tight": a tight layout measures every tick label of every panel before drawing, which
     costs as much as the drawing itself, and these figures have known labels. Few ticks
@@ -111,15 +127,12 @@ def png(
         hspace=gap_y / panel_h,
     )
     for ax in fig.axes:
-        fewer_ticks(ax)
+        fewer_ticks(ax, y_bins)
     buffer = io.BytesIO()
     fig.savefig(
         buffer, format="png", dpi=DPI, metadata={"Software": None}, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL}
     )
     return buffer.getvalue()
-
-
-LINEAR_BINS = 5  # at most this many intervals between the labelled ticks of a linear axis
 
 
 SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
@@ -137,20 +150,33 @@ def log_label(value: float, pos=None) -> str:
     return power if abs(mantissa - 1) < 1e-6 else f"{mantissa:.3g}×{power}"
 
 
-def fewer_ticks(ax) -> None:
+def signed_label(value: float) -> str:
+    """A number as plain text in the figures' notation: −2.1×10⁻⁵, 0."""
+    if value == 0 or not math.isfinite(value):
+        return "0" if value == 0 else str(value)
+    return ("−" if value < 0 else "") + log_label(abs(value))
+
+
+def fewer_ticks(ax, y_bins: int = LINEAR_BINS) -> None:
     """Ticks a reader needs and no more (each one a few matplotlib objects, most of a figure's CPU): a
     log axis ticked at its decades (and at 2 and 5 where it spans fewer than FEW_DECADES), labelled as
     plain text, with no minor ticks; a linear axis' ticks at round numbers, at most LINEAR_BINS
-    intervals apart."""
-    for axis, limits in ((ax.xaxis, ax.get_xlim()), (ax.yaxis, ax.get_ylim())):
+    intervals apart on x and ``y_bins`` on y. Only the ticks within the axis' limits are made: a
+    locator also returns one beyond each end, which matplotlib builds as a tick and never draws."""
+    for axis, limits, bins in ((ax.xaxis, ax.get_xlim(), LINEAR_BINS), (ax.yaxis, ax.get_ylim(), y_bins)):
+        lo, hi = sorted(limits)
         if axis.get_scale() == "log":
-            lo, hi = sorted(limits)
             few = lo > 0 and math.log10(hi / lo) < FEW_DECADES
-            axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0) if few else (1.0,)))
+            locator = LogLocator(subs=(1.0, 2.0, 5.0) if few else (1.0,))
             axis.set_major_formatter(FuncFormatter(log_label))
             axis.set_minor_locator(NullLocator())
         elif axis.get_scale() == "linear":
-            axis.set_major_locator(MaxNLocator(nbins=LINEAR_BINS, steps=[1, 2, 2.5, 5, 10]))
+            locator = MaxNLocator(nbins=bins, steps=[1, 2, 5, 10], min_n_ticks=3)
+        else:
+            continue
+        slack = 1e-9 * (hi - lo)
+        values = [v for v in locator.tick_values(lo, hi) if lo - slack <= v <= hi + slack]
+        axis.set_major_locator(FixedLocator(values))
 
 
 def warm_up() -> None:
@@ -201,10 +227,8 @@ def timeseries(
             ax.axvline(g / 3600.0, color=OKABE_ITO[3], lw=0.8)
         for lo, hi in cuts[:50]:
             ax.axvspan(lo / 3600.0, hi / 3600.0, color=OKABE_ITO[1], alpha=0.3, lw=0)
-    axes[-1, 0].set_xlabel(
-        "time since the first sample [h]   (dashed: warm-up cut; grey: kept; red: gaps; orange: cut, motion or turn)"
-    )
-    return png(fig, left=1.15, top=0.25, gap_y=0.25)
+    axes[-1, 0].set_xlabel("time since the first sample [h]")  # the key is the page's caption (TIMESERIES_KEY)
+    return png(fig, left=1.15, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
 
 
 def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
@@ -234,11 +258,8 @@ def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
             ax.axhspan(-band, band, color="#999999", alpha=0.2, lw=0)
         ax.axvline((cut_s + offset_s) / 60.0, color="black", ls="--", lw=1.2)
         ax.set_ylabel(f"{name}\n[{unit_of(name)}]")
-    axes[-1, 0].set_xlabel(
-        f"time [min]   (points: {evidence['block_s']:.0f} s block means; black: the fitted settling; grey band: ±3σ"
-        " of a block mean from white noise; dashed: cut)"
-    )
-    return png(fig, left=1.15, top=0.25, gap_y=0.25)
+    axes[-1, 0].set_xlabel("time [min]")  # the key is the page's caption
+    return png(fig, left=1.15, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
 
 
 NOTE_BOX = {"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.5}  # a panel's note over its data
@@ -283,7 +304,13 @@ def over_fit(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 def adev_panels(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, quality: dict | None = None) -> bytes:
     """:func:`adev_figure` as PNG bytes."""
-    return png(adev_figure(allan, noise_axes, model_fn, term_fn, quality), gap_x=0.8, gap_y=0.8)
+    fig = adev_figure(allan, noise_axes, model_fn, term_fn, quality)
+    gap_x = SHARED_GAP_X if all(shares_y(ax) for ax in fig.axes) else ADEV_GAP
+    return png(fig, gap_x=gap_x, gap_y=SHARED_GAP_Y)
+
+
+ADEV_GAP = 0.8  # inches between panels that each carry their own tick labels and axis label
+SHARED_GAP_X, SHARED_GAP_Y = 0.2, 0.35  # inches beside a panel sharing its row's y axis; above a title
 
 
 def adev_figure(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, quality: dict | None = None) -> Figure:
@@ -291,47 +318,80 @@ def adev_figure(allan: pl.DataFrame, noise_axes: dict, model_fn, term_fn, qualit
     only over the tau the fit used, the fitted model and its resolved terms' asymptotes; each tau range
     left out of the fit is shaded and labelled with its reason, showing the data alone.
 
+    The panels share their tau axis, labelled under each column only; a row of axes of one kind (one
+    unit) shares its sigma axis too, labelled on the left only: the same scale makes the axes comparable
+    at a glance, and every tick label left out is a text less to draw.
+
     ``noise_axes``: axis -> term -> {value, lo, hi, identifiable} (SI); ``quality``: axis -> noise.json's
     fit_quality ({tau_min_s, tau_max_s, excluded: [{tau_lo_s, tau_hi_s, reason}]}).
     """
     quality = quality or {}
-    axes_names = allan["axis"].unique(maintain_order=True).to_list()
-    rows, cols, width, height = grid(len(axes_names), *ADEV_PANEL)
+    names = allan["axis"].unique(maintain_order=True).to_list()
+    parts = {axis: allan.filter(pl.col("axis") == axis).sort("tau_s") for axis in names}
+    rows, cols, width, height = grid(len(names), *ADEV_PANEL)
     fig, axs = panels(rows, cols, width, height)
-    for k, axis in enumerate(axes_names):
+    for k, axis in enumerate(names):
         ax = axs[k // cols, k % cols]
-        part = allan.filter(pl.col("axis") == axis).sort("tau_s")
-        tau = part["tau_s"].to_numpy()
-        dev = part["adev"].to_numpy()
-        lo = np.nan_to_num(part["adev_lo"].to_numpy(), nan=0.0)
-        hi = np.nan_to_num(part["adev_hi"].to_numpy(), nan=0.0)
-        known = (lo > 0) & (hi > 0)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.fill_between(tau[known], lo[known], hi[known], color="#7aa6c9", alpha=0.35, lw=0, label="68 % bounds")
-        ax.plot(tau, dev, "o", ms=2.5, color=OKABE_ITO[0], label="overlapping ADEV")
-        shade_excluded(ax, tau, (quality.get(axis) or {}).get("excluded") or [])
-        ylim = (dev.min() / 3, dev.max() * 3)
-        terms = noise_axes.get(axis)
-        if terms:
-            fine = np.geomspace(tau[0], tau[-1], 200)
-            used = fitted_mask(fine, quality.get(axis))
-            model = model_fn(fine, {t: terms[t]["value"] for t in TERMS})
-            ax.plot(fine, over_fit(model, used), color="black", lw=1.2, label="fit (over the τ it used)")
-            for term in TERMS:
-                if terms[term]["identifiable"] and terms[term]["value"] > 0:
-                    line = over_fit(term_fn(fine, term, terms[term]["value"]), used)
-                    ax.plot(fine, line, ls=TERM_STYLE[term], lw=0.9, color="#555555", label=term)
-            _bound_bands(ax, fine, used, terms, term_fn, ylim[0])
-            _mark_terms(ax, tau, dev, terms)
-        ax.set_ylim(*ylim)
+        if k:
+            ax.sharex(axs[0, 0])
+        row = names[k - k % cols : k - k % cols + cols]
+        shared = len({kind_of(a) for a in row}) == 1 and len(row) > 1
+        if shared and k % cols:
+            ax.sharey(axs[k // cols, 0])
+        ylim = sigma_limits([parts[a] for a in (row if shared else [axis])])
+        adev_panel(ax, parts[axis], noise_axes.get(axis), quality.get(axis), model_fn, term_fn, ylim)
         ax.set_title(axis, y=TITLE_Y)
-        ax.set_xlabel("τ [s]")
-        ax.set_ylabel(f"σ(τ) [{unit_of(axis)}]")
-    for k in range(len(axes_names), rows * cols):
+        if k + cols < len(names):  # a panel below shows the shared tau axis
+            ax.tick_params(labelbottom=False)
+        else:
+            ax.set_xlabel("τ [s]")
+        if shared and k % cols:
+            ax.tick_params(labelleft=False)
+        else:
+            ax.set_ylabel(f"σ(τ) [{unit_of(axis)}]")
+    for k in range(len(names), rows * cols):
         axs[k // cols, k % cols].axis("off")
     axs[0, 0].legend(fontsize=6, loc="best")
     return fig
+
+
+def shares_y(ax) -> bool:
+    """Whether panel ``ax`` shares its y axis with another panel (public API: its sibling group)."""
+    return len(ax.get_shared_y_axes().get_siblings(ax)) > 1
+
+
+def sigma_limits(parts: list[pl.DataFrame]) -> tuple[float, float]:
+    """The sigma range (the axes' unit) that shows every ADEV point of ``parts`` with room for the marks:
+    a third of the least to three times the largest."""
+    return min(float(p["adev"].min()) for p in parts) / 3, max(float(p["adev"].max()) for p in parts) * 3
+
+
+def adev_panel(ax, part: pl.DataFrame, terms: dict | None, quality: dict | None, model_fn, term_fn, ylim) -> None:
+    """One axis' ADEV panel: its points (``part``: allan.parquet's rows of the axis, by tau) with their
+    68 % bounds, the fit and its terms' asymptotes and bound bands over the tau the fit used (``terms``:
+    term -> {value, lo, hi, identifiable}; ``quality``: the axis' fit_quality), ``ylim`` (the axis' unit)."""
+    tau = part["tau_s"].to_numpy()
+    dev = part["adev"].to_numpy()
+    lo = np.nan_to_num(part["adev_lo"].to_numpy(), nan=0.0)
+    hi = np.nan_to_num(part["adev_hi"].to_numpy(), nan=0.0)
+    known = (lo > 0) & (hi > 0)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.fill_between(tau[known], lo[known], hi[known], color="#7aa6c9", alpha=0.35, lw=0, label="68 % bounds")
+    ax.plot(tau, dev, "o", ms=2.5, color=OKABE_ITO[0], label="overlapping ADEV")
+    shade_excluded(ax, tau, (quality or {}).get("excluded") or [])
+    if terms:
+        fine = np.geomspace(tau[0], tau[-1], 200)
+        used = fitted_mask(fine, quality)
+        model = model_fn(fine, {t: terms[t]["value"] for t in TERMS})
+        ax.plot(fine, over_fit(model, used), color="black", lw=1.2, label="fit (over the τ it used)")
+        for term in TERMS:
+            if terms[term]["identifiable"] and terms[term]["value"] > 0:
+                line = over_fit(term_fn(fine, term, terms[term]["value"]), used)
+                ax.plot(fine, line, ls=TERM_STYLE[term], lw=0.9, color="#555555", label=term)
+        _bound_bands(ax, fine, used, terms, term_fn, ylim[0])
+        _mark_terms(ax, tau, dev, terms)
+    ax.set_ylim(*ylim)
 
 
 def _bound_bands(ax, fine: np.ndarray, used: np.ndarray, terms: dict, term_fn, floor: float) -> None:
@@ -413,32 +473,41 @@ def short_reason(reason: str) -> str:
 
 
 def bias_vs_temperature(block_means: dict[str, list], coefficients: dict[str, dict]) -> bytes:
-    """Per axis: block means of the bias (minus their mean) against block temperature, with the fitted
-    coefficient's line and its 95 % interval as a band."""
+    """Per sensor kind (accelerometer, gyroscope: one unit each), one panel: each axis' block means of
+    the bias (minus their mean) against block temperature in the axis' colour, with its fitted
+    coefficient's line and 95 % interval as a band, and the coefficient in the legend.
+
+    ``block_means``: ``temp_c`` (°C) and per axis the block means (its unit); ``coefficients``: axis ->
+    {value, lo, hi, unit} (the axis' unit per °C), as qc.json's ``trim.temperature`` holds them.
+    """
     temp = np.asarray(block_means["temp_c"])
     names = [a for a in block_means if a != "temp_c"]
-    rows, cols, width, height = grid(len(names), *TEMPERATURE_PANEL)
-    fig, axs = panels(rows, cols, width, height)
+    kinds = list(dict.fromkeys(kind_of(a) for a in names))
+    fig, axs = panels(1, len(kinds), TEMPERATURE_PANEL[0] * len(kinds), TEMPERATURE_PANEL[1])
     x = np.linspace(temp.min(), temp.max(), 20)
-    for k, axis in enumerate(names):
-        ax = axs[k // cols, k % cols]
-        y = np.asarray(block_means[axis])
-        y = y - y.mean()
-        ax.plot(temp[: y.size], y, "o", ms=2.5, color=OKABE_ITO[k % 6])
-        c = coefficients.get(axis)
-        if c:
-            centre = float(temp[: y.size].mean())
-            ax.fill_between(x, c["lo"] * (x - centre), c["hi"] * (x - centre), color="#999999", alpha=0.3, lw=0)
-            ax.plot(x, c["value"] * (x - centre), color="black", lw=1)
-            ax.text(
-                0.02, 0.96, f"{c['value']:.3g} {c['unit']}", transform=ax.transAxes, ha="left", va="top", fontsize=6
-            )
-        ax.set_title(axis, y=TITLE_Y)
+    for ax, kind in zip(axs[0], kinds):
+        for k, axis in enumerate(names):
+            if kind_of(axis) == kind:
+                temperature_series(ax, temp, np.asarray(block_means[axis]), coefficients.get(axis), x, axis, k)
         ax.set_xlabel("temperature [°C]")
-        ax.set_ylabel(f"bias − mean [{unit_of(axis)}]")
-    for k in range(len(names), rows * cols):
-        axs[k // cols, k % cols].axis("off")
-    return png(fig, gap_x=0.8, gap_y=0.8)
+        ax.set_ylabel(f"bias − mean [{UNIT[kind]}]")
+        ax.legend(fontsize=6, loc="upper left")
+    return png(fig, gap_x=ADEV_GAP)
+
+
+def temperature_series(ax, temp: np.ndarray, means: np.ndarray, c: dict | None, x: np.ndarray, axis: str, k: int):
+    """One axis' block means (its unit, minus their mean) against the block temperatures ``temp`` (°C)
+    on panel ``ax`` in colour ``k``, with the coefficient ``c`` ({value, lo, hi}, unit per °C) as a
+    line and band over ``x`` (°C) through the blocks' mean temperature."""
+    color = OKABE_ITO[k % 6]
+    y = means - means.mean()
+    label = axis
+    if c:
+        centre = float(temp[: y.size].mean())
+        ax.fill_between(x, c["lo"] * (x - centre), c["hi"] * (x - centre), color=color, alpha=0.15, lw=0)
+        ax.plot(x, c["value"] * (x - centre), color=color, lw=1)
+        label = f"{axis}: {signed_label(c['value'])} {UNIT[kind_of(axis)]}/°C"
+    ax.plot(temp[: y.size], y, "o", ms=2.5, color=color, label=label)
 
 
 MAX_CURVES_PER_SENSOR = 6  # beyond this a sensor's sessions are drawn as a median and a 10-90 % band
