@@ -183,7 +183,7 @@ def test_the_warm_up_evidence_shows_the_settled_level_removed():
 def test_a_settling_fit_that_did_not_converge_is_named_and_not_drawn():
     channels = warmup_evidence()["channels"]
     assert plots.settling_shown(channels["ax"]) == (True, "fit, T = 10.0 min")
-    assert plots.settling_shown(channels["ay"]) == (False, "settling fit did not converge: not drawn")
+    assert plots.settling_shown(channels["ay"]) == (False, "fit did not converge")
     assert plots.settling_shown(channels["az"]) == (False, None)
     flat = np.asarray(channels["ay"]["block_mean"])
     level = plots.settled_level(channels["ay"], np.asarray(channels["ay"]["block_t_s"]), flat)

@@ -13,10 +13,11 @@ import math
 import matplotlib
 import numpy as np
 import polars as pl
+from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure  # not pyplot: no GUI state to keep, and half a second less per job
 from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, MaxNLocator, NullLocator
 
-from allanflow.domain import TERMS, kind_of
+from allanflow.domain import AXES, TERMS, kind_of
 
 OKABE_ITO = ["#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9", "#F0E442", "#000000"]
 TERM_STYLE = {"Q": ":", "N": "--", "B": "-.", "K": (0, (5, 1, 1, 1)), "R": (0, (1, 3))}
@@ -83,7 +84,7 @@ def grid(axes: int, panel_width: float, panel_height: float) -> tuple:
     return rows, cols, panel_width * cols, panel_height * rows
 
 
-TIME_ROW, WARMUP_ROW = 1.4, 1.3  # inches of a channel's panel in the time series, in the warm-up
+TIME_ROW, WARMUP_ROW = 1.4, 1.9  # inches of a channel's panel in the time series, of a kind's in the warm-up
 ADEV_PANEL, TEMPERATURE_PANEL = (3.6, 3.0), (4.8, 3.0)  # inches (width, height): an axis' panel, a kind's
 RESIDUALS = (1, 1, 10, 2.8)
 DPI = 90
@@ -223,17 +224,31 @@ def timeseries(
             ax.axvline(cut_t / 3600.0, color="black", lw=1.2, ls="--")
         if kept:
             ax.axvspan(kept[0] / 3600.0, kept[1] / 3600.0, color="#999999", alpha=0.12, lw=0)
-        for g in gaps_t[:50]:
-            ax.axvline(g / 3600.0, color=OKABE_ITO[3], lw=0.8)
-        for lo, hi in cuts[:50]:
-            ax.axvspan(lo / 3600.0, hi / 3600.0, color=OKABE_ITO[1], alpha=0.3, lw=0)
-    axes[-1, 0].set_xlabel("time since the first sample [h]")  # the key is the page's caption (TIMESERIES_KEY)
+        mark_spans(ax, [g / 3600.0 for g in gaps_t[:50]], [(a / 3600.0, b / 3600.0) for a, b in cuts[:50]])
+    axes[-1, 0].set_xlabel("time since the first sample [h]")  # the key is the page's caption
     return png(fig, left=1.15, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
 
 
+def mark_spans(ax, gaps: list[float], cuts: list[tuple[float, float]]) -> None:
+    """The gaps (red lines) and the stretches cut (orange bands) of a panel across its height, at
+    their times (the x axis' unit): one collection each, not an artist per mark, and left out of the
+    autoscaling (they span the panel, whatever its data)."""
+    across = ax.get_xaxis_transform()
+    if gaps:
+        lines = LineCollection([[(t, 0.0), (t, 1.0)] for t in gaps], colors=OKABE_ITO[3], lw=0.8, transform=across)
+        ax.add_collection(lines, autolim=False)
+    if cuts:
+        bands = [[(a, 0.0), (b, 0.0), (b, 1.0), (a, 1.0)] for a, b in cuts]
+        ax.add_collection(
+            PolyCollection(bands, facecolors=OKABE_ITO[1], alpha=0.3, lw=0, transform=across), autolim=False
+        )
+
+
 def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
-    """Per channel the block means with the settled level removed, the fitted settling where it is
-    evidence (a significant fit that converged), and the cut.
+    """Per sensor kind (the accelerometer's axes, the gyroscope's, the temperature: one unit each), one
+    panel: each channel's block means with its settled level removed in the channel's colour, its
+    ±3σ white-noise band of a block mean, its fitted settling where that is evidence (a significant
+    fit that converged), and the cut; the legend names each channel with its fit's verdict.
 
     ``evidence`` is qc.json's ``trim.warmup_evidence``: per channel the block centres (s from the
     segment's start), their means (the channel's unit), the white-noise sigma of a block mean and the
@@ -241,39 +256,54 @@ def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
     (the segment's start, s) place the cut on the record's time axis (min).
     """
     channels = evidence["channels"]
-    fig, axes = stacked_panels(len(channels), WARMUP_ROW)
-    for k, (ax, (name, ev)) in enumerate(zip(axes[:, 0], channels.items())):
-        block_t = np.asarray(ev["block_t_s"])
-        t = (block_t + offset_s) / 60.0
-        means = np.asarray(ev["block_mean"])
-        shown, note = settling_shown(ev)
-        ax.plot(t, means - settled_level(ev, block_t, means), "o", ms=2.5, color=OKABE_ITO[k % 6])
-        if shown:
-            m = ev["model"]
-            ax.plot(t, m["a"] * np.exp(-block_t / m["tau_s"]), color="black", lw=1)
-        if note:  # one text, not a legend per panel (a legend is a dozen artists, laid out at each draw)
-            ax.text(0.99, 0.94, note, transform=ax.transAxes, ha="right", va="top", fontsize=7, bbox=NOTE_BOX)
-        if ev["sigma_block"]:
-            band = 3 * ev["sigma_block"]
-            ax.axhspan(-band, band, color="#999999", alpha=0.2, lw=0)
+    groups = channel_groups(list(channels))
+    fig, axes = stacked_panels(len(groups), WARMUP_ROW)
+    colour = {name: OKABE_ITO[k % 6] for k, name in enumerate(channels)}
+    for ax, (label, names) in zip(axes[:, 0], groups.items()):
+        for name in names:
+            warmup_series(ax, channels[name], offset_s, colour[name], name)
         ax.axvline((cut_s + offset_s) / 60.0, color="black", ls="--", lw=1.2)
-        ax.set_ylabel(f"{name}\n[{unit_of(name)}]")
+        ax.set_ylabel(f"{label}\n[{unit_of(names[0])}]")
+        if len(names) > 1 or settling_shown(channels[names[0]])[1]:  # else the axis label names it
+            ax.legend(fontsize=6, loc="upper right", ncol=len(names))
     axes[-1, 0].set_xlabel("time [min]")  # the key is the page's caption
     return png(fig, left=1.15, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
 
 
-NOTE_BOX = {"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.5}  # a panel's note over its data
+def channel_groups(names: list[str]) -> dict[str, list[str]]:
+    """The channels of one unit, in the order they come: the accelerometer's axes, the gyroscope's,
+    and every other channel (the temperature) alone."""
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        groups.setdefault(kind_of(name) if name in AXES else name, []).append(name)
+    return groups
+
+
+def warmup_series(ax, ev: dict, offset_s: float, color: str, name: str) -> None:
+    """One channel's warm-up evidence ``ev`` (qc.json's, as :func:`warmup` reads it) on panel ``ax``."""
+    block_t = np.asarray(ev["block_t_s"])
+    t = (block_t + offset_s) / 60.0
+    means = np.asarray(ev["block_mean"])
+    shown, note = settling_shown(ev)
+    if ev["sigma_block"]:
+        band = 3 * ev["sigma_block"]
+        ax.axhspan(-band, band, color="#999999", alpha=0.15, lw=0)  # nested grey bands: one step per channel
+    label = f"{name}: {note}" if note else name
+    ax.plot(t, means - settled_level(ev, block_t, means), "o", ms=2.5, color=color, label=label)
+    if shown:
+        m = ev["model"]
+        ax.plot(t, m["a"] * np.exp(-block_t / m["tau_s"]), color=color, lw=1.2)
 
 
 def settling_shown(ev: dict) -> tuple[bool, str | None]:
-    """Whether a channel's settling fit is drawn as evidence, and its panel's note (or why it is not drawn)."""
+    """Whether a channel's settling fit is drawn as evidence, and its verdict for the legend (or why it is not drawn)."""
     model = ev.get("model")
     if ev.get("converged") is False:
-        return False, "settling fit did not converge: not drawn"
+        return False, "fit did not converge"
     if model is None:
         return False, None
     if ev.get("significant") is False:
-        return False, f"no significant settling (fit T = {model['tau_s'] / 60:.1f} min not drawn)"
+        return False, f"fit T = {model['tau_s'] / 60:.1f} min, not significant"
     return True, f"fit, T = {model['tau_s'] / 60:.1f} min"
 
 
