@@ -13,9 +13,11 @@ import math
 import matplotlib
 import numpy as np
 import polars as pl
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure  # not pyplot: no GUI state to keep, and half a second less per job
 from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, MaxNLocator, NullLocator
+from PIL import Image
 
 from allanflow.domain import AXES, TERMS, kind_of
 
@@ -112,8 +114,8 @@ def png(
 
     Fixed, not "tight": a tight layout measures every tick label of every panel before drawing, which
     costs as much as the drawing itself, and these figures have known labels. Few ticks
-    (:func:`fewer_ticks`), a fast zlib level (PNG_COMPRESS_LEVEL). No metadata (no
-    matplotlib version, no time): the same figure gives the same bytes.
+    (:func:`fewer_ticks`), a fast zlib level (PNG_COMPRESS_LEVEL), RGB without alpha. No metadata
+    (no matplotlib version, no time): the same figure gives the same bytes.
     """
     width, height = fig.get_size_inches()
     rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
@@ -129,10 +131,13 @@ def png(
     )
     for ax in fig.axes:
         fewer_ticks(ax, y_bins)
+    fig.set_dpi(DPI)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    # opaque RGB, not Agg's RGBA: a quarter fewer bytes to deflate, and a smaller page
+    rgba = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
     buffer = io.BytesIO()
-    fig.savefig(
-        buffer, format="png", dpi=DPI, metadata={"Software": None}, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL}
-    )
+    rgba.convert("RGB").save(buffer, format="png", compress_level=PNG_COMPRESS_LEVEL)
     return buffer.getvalue()
 
 
@@ -219,14 +224,14 @@ def timeseries(
     for k, (ax, name) in enumerate(zip(axes[:, 0], channels)):
         tt, lo, hi = envelope(t, samples[name].to_numpy())
         ax.fill_between(tt, lo, hi, color=OKABE_ITO[k % 6], lw=0.6, step="mid")
-        ax.set_ylabel(f"{name}\n[{unit_of(name)}]")
+        ax.set_ylabel(f"{name} [{unit_of(name)}]")
         if cut_t is not None:
             ax.axvline(cut_t / 3600.0, color="black", lw=1.2, ls="--")
         if kept:
             ax.axvspan(kept[0] / 3600.0, kept[1] / 3600.0, color="#999999", alpha=0.12, lw=0)
         mark_spans(ax, [g / 3600.0 for g in gaps_t[:50]], [(a / 3600.0, b / 3600.0) for a, b in cuts[:50]])
     axes[-1, 0].set_xlabel("time since the first sample [h]")  # the key is the page's caption
-    return png(fig, left=1.15, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
+    return png(fig, left=0.9, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
 
 
 def mark_spans(ax, gaps: list[float], cuts: list[tuple[float, float]]) -> None:
@@ -263,11 +268,11 @@ def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
         for name in names:
             warmup_series(ax, channels[name], offset_s, colour[name], name)
         ax.axvline((cut_s + offset_s) / 60.0, color="black", ls="--", lw=1.2)
-        ax.set_ylabel(f"{label}\n[{unit_of(names[0])}]")
+        ax.set_ylabel(f"{label} [{unit_of(names[0])}]")
         if len(names) > 1 or settling_shown(channels[names[0]])[1]:  # else the axis label names it
             ax.legend(fontsize=6, loc="upper right", ncol=len(names))
     axes[-1, 0].set_xlabel("time [min]")  # the key is the page's caption
-    return png(fig, left=1.15, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
+    return png(fig, left=0.9, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
 
 
 def channel_groups(names: list[str]) -> dict[str, list[str]]:
@@ -425,25 +430,38 @@ def adev_panel(ax, part: pl.DataFrame, terms: dict | None, quality: dict | None,
 
 
 def _bound_bands(ax, fine: np.ndarray, used: np.ndarray, terms: dict, term_fn, floor: float) -> None:
-    """A term the record cannot resolve is a band: it lies somewhere below its 95 % upper bound's line
-    (drawn over the tau the fit used only)."""
+    """A term the record cannot resolve lies somewhere below its 95 % upper bound's line: each bound is
+    a line, and one grey band fills below the highest of them (drawn over the tau the fit used only)."""
+    tops = []
     for term in TERMS:
         c = terms[term]
         if not c["identifiable"] and c["hi"] > 0:
             top = over_fit(term_fn(fine, term, c["hi"]), used)
-            ax.fill_between(fine, np.full_like(fine, floor), top, where=used, color="#bbbbbb", alpha=0.18, lw=0)
             ax.plot(fine, top, ls=TERM_STYLE[term], lw=0.7, color="#aaaaaa", label=f"{term} < bound")
+            tops.append(top)
+    if tops:
+        highest = np.fmax.reduce(tops)
+        ax.fill_between(fine, np.full_like(fine, floor), highest, where=used, color="#bbbbbb", alpha=0.25, lw=0)
 
 
 def _mark_terms(ax, tau: np.ndarray, dev: np.ndarray, terms: dict) -> None:
-    """Where the headline terms are read: N at tau = 1 s, K at tau = 3 s (on their lines), B at the minimum."""
+    """Where the headline terms are read: N at tau = 1 s, K at tau = 3 s (on their lines), B at the
+    minimum; the diamonds are one artist."""
     marks = [("N", 1.0, terms["N"]["value"]), ("K", 3.0, terms["K"]["value"])]
     i = int(np.argmin(dev))
     marks.append(("B", float(tau[i]), float(dev[i])))
-    for name, at, value in marks:
-        if value > 0 and tau[0] <= at <= tau[-1] and (name == "B" or terms[name]["identifiable"]):
-            ax.plot([at], [value], marker="D", ms=5, mfc="white", mec="#d55e00", mew=1.2, ls="none")
-            ax.annotate(name, (at, value), xytext=(4, 4), textcoords="offset points", fontsize=7, color="#d55e00")
+    shown = [
+        (name, at, value)
+        for name, at, value in marks
+        if value > 0 and tau[0] <= at <= tau[-1] and (name == "B" or terms[name]["identifiable"])
+    ]
+    if not shown:
+        return
+    ax.plot(
+        [m[1] for m in shown], [m[2] for m in shown], marker="D", ms=5, mfc="white", mec="#d55e00", mew=1.2, ls="none"
+    )
+    for name, at, value in shown:
+        ax.annotate(name, (at, value), xytext=(4, 4), textcoords="offset points", fontsize=7, color="#d55e00")
 
 
 def residuals(allan: pl.DataFrame, noise_axes: dict, model_fn, quality: dict | None = None) -> bytes:
