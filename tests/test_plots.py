@@ -161,6 +161,33 @@ def test_the_model_is_drawn_only_over_the_tau_the_fit_used():
     assert "left out: output filter" in labels and "left out: a hump found by refitting" in labels
 
 
+def band_labels(band: plots.Band) -> list[float]:
+    """A band's tick labels read back as numbers in its channel's unit."""
+    return [float(text.replace("−", "-")) * 10.0**band.exponent for _, text in band.ticks()]
+
+
+def test_each_channel_of_the_recording_is_ticked_in_its_own_unit_within_its_band():
+    band = plots.Band(base=2, lo=-0.23, hi=0.21)
+    positions = [y for y, _ in band.ticks()]
+    assert band_labels(band) == pytest.approx([-0.2, 0.0, 0.2])
+    assert all(2 + plots.BAND_MARGIN - 1e-12 <= y <= 3 - plots.BAND_MARGIN + 1e-12 for y in positions)
+    assert float(band.place(0.0)) == pytest.approx(2 + plots.BAND_MARGIN + (1 - 2 * plots.BAND_MARGIN) * 0.23 / 0.44)
+    assert band.scale_text() == ""
+
+
+def test_a_band_of_small_values_writes_its_labels_over_a_power_of_ten_in_its_unit():
+    band = plots.Band(base=0, lo=-7.5e-5, hi=6e-5)
+    assert band.exponent == -5 and band.scale_text() == "10⁻⁵ "
+    assert band_labels(band) == pytest.approx([-5e-5, 0.0, 5e-5])
+    assert [text for _, text in band.ticks()] == ["−5", "0", "5"]
+
+
+def test_a_constant_channel_gets_a_band_around_its_value():
+    band = plots.Band(base=0, lo=33.0, hi=33.0)
+    assert band.lo < 33.0 < band.hi
+    assert 33.0 in band_labels(band)
+
+
 def test_a_long_reason_is_cut_at_a_word_on_the_figure():
     reason = "quantization steps dominate below this tau, as the checks' filter hint says for this recording"
     short = plots.short_reason(reason)

@@ -16,7 +16,7 @@ import polars as pl
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure  # not pyplot: no GUI state to keep, and half a second less per job
-from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, MaxNLocator, NullLocator
+from matplotlib.ticker import FixedFormatter, FixedLocator, FuncFormatter, LogLocator, MaxNLocator, NullLocator
 from PIL import Image
 
 from allanflow.domain import AXES, TERMS, kind_of
@@ -170,6 +170,8 @@ def fewer_ticks(ax, y_bins: int = LINEAR_BINS) -> None:
     intervals apart on x and ``y_bins`` on y. Only the ticks within the axis' limits are made: a
     locator also returns one beyond each end, which matplotlib builds as a tick and never draws."""
     for axis, limits, bins in ((ax.xaxis, ax.get_xlim(), LINEAR_BINS), (ax.yaxis, ax.get_ylim(), y_bins)):
+        if isinstance(axis.get_major_formatter(), FixedFormatter):  # a figure's own labelled ticks
+            continue
         lo, hi = sorted(limits)
         if axis.get_scale() == "log":
             few = lo > 0 and math.log10(hi / lo) < FEW_DECADES
@@ -217,21 +219,95 @@ def timeseries(
     cuts: list[tuple[float, float]] = (),
 ) -> bytes:
     """Each channel of ``samples`` (a DataFrame or ColumnTable) over its time ``t_s`` (s), with the
-    warm-up cut, the kept stretch, the gaps and the stretches cut for motion or reorientation marked."""
+    warm-up cut, the kept stretch, the gaps and the stretches cut for motion or reorientation marked.
+
+    One panel, the channels in bands above each other, each band ticked in its channel's unit: the
+    channels share their time axis, and one panel costs a seventh of seven (matplotlib's fixed cost
+    of a panel and of its ticks was most of this figure's CPU).
+    """
     channels = [c for c in samples.columns if c not in ("t", "line")]
-    fig, axes = stacked_panels(len(channels), TIME_ROW)
+    fig, axs = panels(1, 1, *stacked(len(channels), TIME_ROW)[2:])
+    ax = axs[0, 0]
     t = t_s / 3600.0
-    for k, (ax, name) in enumerate(zip(axes[:, 0], channels)):
+    ticks: list[tuple[float, str]] = []
+    for k, name in enumerate(channels):
         tt, lo, hi = envelope(t, samples[name].to_numpy())
-        ax.fill_between(tt, lo, hi, color=OKABE_ITO[k % 6], lw=0.6, step="mid")
-        ax.set_ylabel(f"{name} [{unit_of(name)}]")
-        if cut_t is not None:
-            ax.axvline(cut_t / 3600.0, color="black", lw=1.2, ls="--")
-        if kept:
-            ax.axvspan(kept[0] / 3600.0, kept[1] / 3600.0, color="#999999", alpha=0.12, lw=0)
-        mark_spans(ax, [g / 3600.0 for g in gaps_t[:50]], [(a / 3600.0, b / 3600.0) for a, b in cuts[:50]])
-    axes[-1, 0].set_xlabel("time since the first sample [h]")  # the key is the page's caption
-    return png(fig, left=0.9, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
+        band = Band(len(channels) - 1 - k, float(np.nanmin(lo)), float(np.nanmax(hi)))
+        # steps, not slopes, between the columns: straight edges deflate to a PNG a sixth smaller
+        ax.fill_between(tt, band.place(lo), band.place(hi), color=OKABE_ITO[k % 6], lw=0.6, step="mid")
+        ticks += band.ticks()
+        label = f"{name} [{band.scale_text()}{unit_of(name)}]"
+        ax.text(
+            BAND_LABEL_X,
+            band.base + 0.5,
+            label,
+            transform=ax.get_yaxis_transform(),
+            rotation=90,
+            ha="center",
+            va="center",
+        )
+    ax.yaxis.set_major_locator(FixedLocator([y for y, _ in ticks]))
+    ax.yaxis.set_major_formatter(FixedFormatter([text for _, text in ticks]))
+    ax.set_ylim(0, len(channels))
+    ax.add_collection(
+        LineCollection(
+            [[(0, y), (1, y)] for y in range(1, len(channels))],
+            colors="black",
+            lw=0.8,
+            transform=ax.get_yaxis_transform(),
+        ),
+        autolim=False,
+    )
+    ax.grid(False, axis="x")
+    if cut_t is not None:
+        ax.axvline(cut_t / 3600.0, color="black", lw=1.2, ls="--")
+    if kept:
+        ax.axvspan(kept[0] / 3600.0, kept[1] / 3600.0, color="#999999", alpha=0.12, lw=0)
+    mark_spans(ax, [g / 3600.0 for g in gaps_t[:50]], [(a / 3600.0, b / 3600.0) for a, b in cuts[:50]])
+    ax.set_xlabel("time since the first sample [h]")  # the key is the page's caption
+    return png(fig, left=1.0, top=0.25)
+
+
+BAND_LABEL_X = -0.075  # where a band's channel label sits, in the panel's width left of its y axis
+BAND_MARGIN = 0.08  # of a band's height kept clear above and below its channel's data
+
+
+class Band:
+    """A channel's band in a panel of stacked channels: its data range ``lo`` .. ``hi`` (its unit)
+    placed within [``base``, ``base`` + 1] of the panel's y axis, and ticked at round values."""
+
+    def __init__(self, base: int, lo: float, hi: float) -> None:
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            lo, hi = 0.0, 0.0
+        if hi <= lo:  # a constant channel: a range around its value
+            pad = max(abs(lo), 1.0) * 0.05
+            lo, hi = lo - pad, hi + pad
+        self.base, self.lo, self.hi = base, lo, hi
+        values = MaxNLocator(nbins=STACKED_BINS, steps=[1, 2, 5, 10], min_n_ticks=3).tick_values(lo, hi)
+        self.values = [float(v) for v in values if lo <= v <= hi]
+        largest = max((abs(v) for v in self.values), default=0.0)
+        outside = largest and not (SMALL <= largest < LARGE)
+        self.exponent = math.floor(math.log10(largest)) if outside else 0
+
+    def place(self, values):
+        """``values`` (the channel's unit) as positions on the panel's y axis."""
+        inner = 1 - 2 * BAND_MARGIN
+        return self.base + BAND_MARGIN + inner * (np.asarray(values, dtype=float) - self.lo) / (self.hi - self.lo)
+
+    def ticks(self) -> list[tuple[float, str]]:
+        """The band's ticks: (position, label in the channel's unit over 10^exponent)."""
+        scaled = [v / 10.0**self.exponent for v in self.values]
+        step = min((b - a for a, b in zip(scaled, scaled[1:])), default=1.0)
+        decimals = max(0, -math.floor(math.log10(step) + 1e-9))
+        labels = [f"{v:.{decimals}f}".replace("-", "−") for v in scaled]
+        return [(float(self.place(v)), label) for v, label in zip(self.values, labels)]
+
+    def scale_text(self) -> str:
+        """The power of ten the labels are written over, as the unit's prefix: '10⁻³ ', or ''."""
+        return f"10{str(self.exponent).translate(SUPERSCRIPT)} " if self.exponent else ""
+
+
+SMALL, LARGE = 1e-3, 1e4  # labels of larger or smaller magnitude are written over a power of ten
 
 
 def mark_spans(ax, gaps: list[float], cuts: list[tuple[float, float]]) -> None:
