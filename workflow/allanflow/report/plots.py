@@ -62,21 +62,9 @@ def panels(rows: int, cols: int, width: float, height: float, **kwargs) -> tuple
 
 
 def stacked(channels: int, row_height: float) -> tuple:
-    """The layout of one panel per channel above each other (sharing their time axis): rows, cols,
-    width and height (inches)."""
+    """The layout of channels in bands above each other (sharing their time axis): rows, cols, width
+    and height (inches)."""
     return channels, 1, 10, row_height * channels + 0.6
-
-
-def stacked_panels(channels: int, row_height: float) -> tuple[Figure, np.ndarray]:
-    """One panel per channel above each other, sharing their time axis, which only the bottom panel
-    draws (an inner panel's time ticks would be unlabelled copies); grid lines across only, so that
-    every panel looks alike."""
-    fig, axes = panels(*stacked(channels, row_height), sharex=True)
-    for ax in axes[:, 0]:
-        ax.grid(False, axis="x")
-    for ax in axes[:-1, 0]:
-        ax.xaxis.set_visible(False)
-    return fig, axes
 
 
 def grid(axes: int, panel_width: float, panel_height: float) -> tuple:
@@ -86,7 +74,7 @@ def grid(axes: int, panel_width: float, panel_height: float) -> tuple:
     return rows, cols, panel_width * cols, panel_height * rows
 
 
-TIME_ROW, WARMUP_ROW = 1.4, 1.9  # inches of a channel's panel in the time series, of a kind's in the warm-up
+TIME_ROW, WARMUP_ROW = 1.4, 1.9  # inches of a channel's band in the recording, of a kind's in the warm-up
 ADEV_PANEL, TEMPERATURE_PANEL = (3.6, 3.0), (4.8, 3.0)  # inches (width, height): an axis' panel, a kind's
 RESIDUALS = (1, 1, 10, 2.8)
 DPI = 90
@@ -94,8 +82,8 @@ DPI = 90
 # default) in two thirds of its time (encoding is 30-50 ms a figure either way)
 PNG_COMPRESS_LEVEL = 3
 LINEAR_BINS = 5  # at most this many intervals between the labelled ticks of a linear axis
-# of a stacked panel's y axis (about an inch high): three or four labels read as well as five or six,
-# and each label is a text, the costliest thing a figure draws (a few ms each with matplotlib >= 3.11)
+# of a band of stacked channels (about an inch high): three or four labels read as well as five or
+# six, and each label is a text, the costliest thing a figure draws (a few ms each, matplotlib 3.11)
 STACKED_BINS = 4
 
 
@@ -107,10 +95,8 @@ def png(
     top: float = 0.3,
     gap_x: float = 0.0,
     gap_y: float = 0.0,
-    y_bins: int = LINEAR_BINS,
 ) -> bytes:
-    """The figure as PNG bytes, laid out with fixed margins and gaps between panels (inches), a linear
-    y axis ticked at most ``y_bins`` intervals apart.
+    """The figure as PNG bytes, laid out with fixed margins and gaps between panels (inches).
 
     Fixed, not "tight": a tight layout measures every tick label of every panel before drawing, which
     costs as much as the drawing itself, and these figures have known labels. Few ticks
@@ -130,7 +116,7 @@ def png(
         hspace=gap_y / panel_h,
     )
     for ax in fig.axes:
-        fewer_ticks(ax, y_bins)
+        fewer_ticks(ax)
     fig.set_dpi(DPI)
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
@@ -163,13 +149,13 @@ def signed_label(value: float) -> str:
     return ("−" if value < 0 else "") + log_label(abs(value))
 
 
-def fewer_ticks(ax, y_bins: int = LINEAR_BINS) -> None:
+def fewer_ticks(ax) -> None:
     """Ticks a reader needs and no more (each one a few matplotlib objects, most of a figure's CPU): a
     log axis ticked at its decades (and at 2 and 5 where it spans fewer than FEW_DECADES), labelled as
     plain text, with no minor ticks; a linear axis' ticks at round numbers, at most LINEAR_BINS
-    intervals apart on x and ``y_bins`` on y. Only the ticks within the axis' limits are made: a
+    intervals apart. Only the ticks within the axis' limits are made: a
     locator also returns one beyond each end, which matplotlib builds as a tick and never draws."""
-    for axis, limits, bins in ((ax.xaxis, ax.get_xlim(), LINEAR_BINS), (ax.yaxis, ax.get_ylim(), y_bins)):
+    for axis, limits in ((ax.xaxis, ax.get_xlim()), (ax.yaxis, ax.get_ylim())):
         if isinstance(axis.get_major_formatter(), FixedFormatter):  # a figure's own labelled ticks
             continue
         lo, hi = sorted(limits)
@@ -179,7 +165,7 @@ def fewer_ticks(ax, y_bins: int = LINEAR_BINS) -> None:
             axis.set_major_formatter(FuncFormatter(log_label))
             axis.set_minor_locator(NullLocator())
         elif axis.get_scale() == "linear":
-            locator = MaxNLocator(nbins=bins, steps=[1, 2, 5, 10], min_n_ticks=3)
+            locator = MaxNLocator(nbins=LINEAR_BINS, steps=[1, 2, 5, 10], min_n_ticks=3)
         else:
             continue
         slack = 1e-9 * (hi - lo)
@@ -236,29 +222,8 @@ def timeseries(
         # steps, not slopes, between the columns: straight edges deflate to a PNG a sixth smaller
         ax.fill_between(tt, band.place(lo), band.place(hi), color=OKABE_ITO[k % 6], lw=0.6, step="mid")
         ticks += band.ticks()
-        label = f"{name} [{band.scale_text()}{unit_of(name)}]"
-        ax.text(
-            BAND_LABEL_X,
-            band.base + 0.5,
-            label,
-            transform=ax.get_yaxis_transform(),
-            rotation=90,
-            ha="center",
-            va="center",
-        )
-    ax.yaxis.set_major_locator(FixedLocator([y for y, _ in ticks]))
-    ax.yaxis.set_major_formatter(FixedFormatter([text for _, text in ticks]))
-    ax.set_ylim(0, len(channels))
-    ax.add_collection(
-        LineCollection(
-            [[(0, y), (1, y)] for y in range(1, len(channels))],
-            colors="black",
-            lw=0.8,
-            transform=ax.get_yaxis_transform(),
-        ),
-        autolim=False,
-    )
-    ax.grid(False, axis="x")
+        band_label(ax, band, f"{name} [{band.scale_text()}{unit_of(name)}]")
+    band_axis(ax, len(channels), ticks)
     if cut_t is not None:
         ax.axvline(cut_t / 3600.0, color="black", lw=1.2, ls="--")
     if kept:
@@ -266,6 +231,26 @@ def timeseries(
     mark_spans(ax, [g / 3600.0 for g in gaps_t[:50]], [(a / 3600.0, b / 3600.0) for a, b in cuts[:50]])
     ax.set_xlabel("time since the first sample [h]")  # the key is the page's caption
     return png(fig, left=1.0, top=0.25)
+
+
+def band_label(ax, band: Band, text: str) -> None:
+    """A band's channel label, left of its tick labels, as a y axis' label would be."""
+    ax.text(
+        BAND_LABEL_X, band.base + 0.5, text, transform=ax.get_yaxis_transform(), rotation=90, ha="center", va="center"
+    )
+
+
+def band_axis(ax, bands: int, ticks: list[tuple[float, str]]) -> None:
+    """The y axis of a panel of ``bands`` stacked bands: every band's ticks (position, label), a line
+    between bands, and no vertical grid lines (the bands share the time axis, labelled below)."""
+    ax.yaxis.set_major_locator(FixedLocator([y for y, _ in ticks]))
+    ax.yaxis.set_major_formatter(FixedFormatter([text for _, text in ticks]))
+    ax.set_ylim(0, bands)
+    lines = LineCollection(
+        [[(0, y), (1, y)] for y in range(1, bands)], colors="black", lw=0.8, transform=ax.get_yaxis_transform()
+    )
+    ax.add_collection(lines, autolim=False)
+    ax.grid(False, axis="x")
 
 
 BAND_LABEL_X = -0.075  # where a band's channel label sits, in the panel's width left of its y axis
@@ -327,9 +312,10 @@ def mark_spans(ax, gaps: list[float], cuts: list[tuple[float, float]]) -> None:
 
 def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
     """Per sensor kind (the accelerometer's axes, the gyroscope's, the temperature: one unit each), one
-    panel: each channel's block means with its settled level removed in the channel's colour, its
-    ±3σ white-noise band of a block mean, its fitted settling where that is evidence (a significant
-    fit that converged), and the cut; the legend names each channel with its fit's verdict.
+    band of the panel, ticked in its unit: each channel's block means with its settled level removed
+    in the channel's colour, its ±3σ white-noise band of a block mean, its fitted settling where that
+    is evidence (a significant fit that converged), and the cut; the legend names each channel with
+    its fit's verdict.
 
     ``evidence`` is qc.json's ``trim.warmup_evidence``: per channel the block centres (s from the
     segment's start), their means (the channel's unit), the white-noise sigma of a block mean and the
@@ -338,17 +324,26 @@ def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
     """
     channels = evidence["channels"]
     groups = channel_groups(list(channels))
-    fig, axes = stacked_panels(len(groups), WARMUP_ROW)
+    fig, axs = panels(1, 1, *stacked(len(groups), WARMUP_ROW)[2:])
+    ax = axs[0, 0]
     colour = {name: OKABE_ITO[k % 6] for k, name in enumerate(channels)}
-    for ax, (label, names) in zip(axes[:, 0], groups.items()):
-        for name in names:
-            warmup_series(ax, channels[name], offset_s, colour[name], name)
-        ax.axvline((cut_s + offset_s) / 60.0, color="black", ls="--", lw=1.2)
-        ax.set_ylabel(f"{label} [{unit_of(names[0])}]")
-        if len(names) > 1 or settling_shown(channels[names[0]])[1]:  # else the axis label names it
-            ax.legend(fontsize=6, loc="upper right", ncol=len(names))
-    axes[-1, 0].set_xlabel("time [min]")  # the key is the page's caption
-    return png(fig, left=0.9, top=0.25, gap_y=0.25, y_bins=STACKED_BINS)
+    ticks: list[tuple[float, str]] = []
+    for k, (label, names) in enumerate(groups.items()):
+        shown = {name: warmup_values(channels[name], offset_s) for name in names}
+        everything = np.concatenate([[0.0], *(v for w in shown.values() for v in w[1:] if v is not None)])
+        band = Band(len(groups) - 1 - k, float(np.nanmin(everything)), float(np.nanmax(everything)))
+        for name, (t, removed, settling, spread) in shown.items():
+            warmup_series(ax, band, t, removed, settling, spread, colour[name], legend_label(name, channels[name]))
+        ticks += band.ticks()
+        band_label(ax, band, f"{label} [{band.scale_text()}{unit_of(names[0])}]")
+    band_axis(ax, len(groups), ticks)
+    ax.axvline((cut_s + offset_s) / 60.0, color="black", ls="--", lw=1.2)
+    ax.legend(fontsize=6, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=4, frameon=False, borderaxespad=0.2)
+    ax.set_xlabel("time [min]")  # the key is the page's caption
+    return png(fig, left=1.0, top=WARMUP_LEGEND)
+
+
+WARMUP_LEGEND = 0.55  # inches above the warm-up panel: its legend, two rows of four channels
 
 
 def channel_groups(names: list[str]) -> dict[str, list[str]]:
@@ -360,20 +355,34 @@ def channel_groups(names: list[str]) -> dict[str, list[str]]:
     return groups
 
 
-def warmup_series(ax, ev: dict, offset_s: float, color: str, name: str) -> None:
-    """One channel's warm-up evidence ``ev`` (qc.json's, as :func:`warmup` reads it) on panel ``ax``."""
-    block_t = np.asarray(ev["block_t_s"])
-    t = (block_t + offset_s) / 60.0
-    means = np.asarray(ev["block_mean"])
-    shown, note = settling_shown(ev)
-    if ev["sigma_block"]:
-        band = 3 * ev["sigma_block"]
-        ax.axhspan(-band, band, color="#999999", alpha=0.15, lw=0)  # nested grey bands: one step per channel
-    label = f"{name}: {note}" if note else name
-    ax.plot(t, means - settled_level(ev, block_t, means), "o", ms=2.5, color=color, label=label)
-    if shown:
+def warmup_values(ev: dict, offset_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """One channel's warm-up evidence ``ev`` (qc.json's, as :func:`warmup` reads it) as drawn: the block
+    times (min), the block means with the settled level removed, the fitted settling where it is
+    evidence (else None) and the ±3σ spread of a block mean (its unit; None without a sigma)."""
+    block_t = np.asarray(ev["block_t_s"], dtype=float)
+    means = np.asarray(ev["block_mean"], dtype=float)
+    removed = means - settled_level(ev, block_t, means)
+    settling = None
+    if settling_shown(ev)[0]:
         m = ev["model"]
-        ax.plot(t, m["a"] * np.exp(-block_t / m["tau_s"]), color=color, lw=1.2)
+        settling = m["a"] * np.exp(-block_t / m["tau_s"])
+    spread = np.array([-3 * ev["sigma_block"], 3 * ev["sigma_block"]]) if ev["sigma_block"] else None
+    return (block_t + offset_s) / 60.0, removed, settling, spread
+
+
+def legend_label(name: str, ev: dict) -> str:
+    """A channel's legend entry: its name and its settling fit's verdict."""
+    note = settling_shown(ev)[1]
+    return f"{name}: {note}" if note else name
+
+
+def warmup_series(ax, band: Band, t, removed, settling, spread, color: str, label: str) -> None:
+    """One channel's warm-up evidence (:func:`warmup_values`) in its ``band`` of panel ``ax``."""
+    if spread is not None:  # nested grey bands: one step per channel
+        ax.axhspan(*band.place(spread), color="#999999", alpha=0.15, lw=0)
+    ax.plot(t, band.place(removed), "o", ms=2.5, color=color, label=label)
+    if settling is not None:
+        ax.plot(t, band.place(settling), color=color, lw=1.2)
 
 
 def settling_shown(ev: dict) -> tuple[bool, str | None]:
