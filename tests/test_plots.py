@@ -188,6 +188,30 @@ def test_a_constant_channel_gets_a_band_around_its_value():
     assert 33.0 in band_labels(band)
 
 
+def legend_texts(ax) -> list[str]:
+    return [text.get_text() for text in ax.get_legend().get_texts()]
+
+
+def test_bias_against_temperature_is_one_panel_per_sensor_kind_with_each_axis_coefficient():
+    temp = np.linspace(30.0, 34.0, 12)
+    means = {"temp_c": temp.tolist(), **{a: (2e-5 * temp).tolist() for a in AXES}}
+    coefficients = {a: {"value": -2.1e-5, "lo": -3e-5, "hi": -1e-5, "unit": "m/s^2/degC"} for a in AXES[:3]}
+    fig = plots.temperature_figure(means, coefficients)
+    accel, gyro = fig.axes
+    assert legend_texts(accel) == [f"{a}: −2.1×10⁻⁵ m/s²/°C" for a in AXES[:3]]
+    assert legend_texts(gyro) == ["gx", "gy", "gz"]  # no coefficient: the axis alone
+    assert accel.get_ylabel() == "bias − mean [m/s²]" and gyro.get_ylabel() == "bias − mean [rad/s]"
+
+
+def test_the_warm_up_is_one_panel_with_a_band_per_sensor_kind_and_each_channels_verdict():
+    fig = plots.warmup_figure(warmup_evidence(), 600.0, 0.0)
+    (ax,) = fig.axes
+    assert legend_texts(ax) == ["ax: fit, T = 10.0 min", "ay: fit did not converge", "az"]
+    assert [text.get_text() for text in ax.texts] == ["accel [m/s²]"]
+    curves = [line for line in ax.get_lines() if line.get_marker() == "None"]
+    assert len(curves) == 2  # the settling of ax alone (ay's did not converge), and the cut
+
+
 def test_a_long_reason_is_cut_at_a_word_on_the_figure():
     reason = "quantization steps dominate below this tau, as the checks' filter hint says for this recording"
     short = plots.short_reason(reason)

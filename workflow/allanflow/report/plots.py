@@ -311,6 +311,11 @@ def mark_spans(ax, gaps: list[float], cuts: list[tuple[float, float]]) -> None:
 
 
 def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
+    """:func:`warmup_figure` as PNG bytes."""
+    return png(warmup_figure(evidence, cut_s, offset_s), left=1.0, top=WARMUP_LEGEND)
+
+
+def warmup_figure(evidence: dict, cut_s: float, offset_s: float) -> Figure:
     """Per sensor kind (the accelerometer's axes, the gyroscope's, the temperature: one unit each), one
     band of the panel, ticked in its unit: each channel's block means with its settled level removed
     in the channel's colour, its ±3σ white-noise band of a block mean, its fitted settling where that
@@ -340,7 +345,7 @@ def warmup(evidence: dict, cut_s: float, offset_s: float) -> bytes:
     ax.axvline((cut_s + offset_s) / 60.0, color="black", ls="--", lw=1.2)
     ax.legend(fontsize=6, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=4, frameon=False, borderaxespad=0.2)
     ax.set_xlabel("time [min]")  # the key is the page's caption
-    return png(fig, left=1.0, top=WARMUP_LEGEND)
+    return fig
 
 
 WARMUP_LEGEND = 0.55  # inches above the warm-up panel: its legend, two rows of four channels
@@ -606,6 +611,11 @@ def short_reason(reason: str) -> str:
 
 
 def bias_vs_temperature(block_means: dict[str, list], coefficients: dict[str, dict]) -> bytes:
+    """:func:`temperature_figure` as PNG bytes."""
+    return png(temperature_figure(block_means, coefficients), gap_x=ADEV_GAP)
+
+
+def temperature_figure(block_means: dict[str, list], coefficients: dict[str, dict]) -> Figure:
     """Per sensor kind (accelerometer, gyroscope: one unit each), one panel: each axis' block means of
     the bias (minus their mean) against block temperature in the axis' colour, with its fitted
     coefficient's line and 95 % interval as a band, and the coefficient in the legend.
@@ -625,7 +635,7 @@ def bias_vs_temperature(block_means: dict[str, list], coefficients: dict[str, di
         ax.set_xlabel("temperature [°C]")
         ax.set_ylabel(f"bias − mean [{UNIT[kind]}]")
         ax.legend(fontsize=6, loc="upper left")
-    return png(fig, gap_x=ADEV_GAP)
+    return fig
 
 
 def temperature_series(ax, temp: np.ndarray, means: np.ndarray, c: dict | None, x: np.ndarray, axis: str, k: int):
