@@ -213,11 +213,13 @@ def render_session(
 
 
 def warm_up() -> None:
-    """What the first report of a process pays once: the page templates compiled, the figures' fonts
+    """What the first report of a process pays once: the page templates and every part they include
+    compiled (an include is compiled when first rendered, else in each child), the figures' fonts
     found and matplotlib's mathtext grammar built (:func:`allanflow.report.plots.warm_up`). For a process
     that forks a child per report (the worker): each child starts with them."""
-    for name in ("session.html.j2", "comparison.html.j2"):
-        environment().get_template(name)
+    env = environment()
+    for name in env.list_templates(extensions=["j2"]):  # the pages and the parts they include
+        env.get_template(name)
     plots.warm_up()
 
 
