@@ -153,8 +153,9 @@ def fewer_ticks(ax) -> None:
     """Ticks a reader needs and no more (each one a few matplotlib objects, most of a figure's CPU): a
     log axis ticked at its decades (and at 2 and 5 where it spans fewer than FEW_DECADES), labelled as
     plain text, with no minor ticks; a linear axis' ticks at round numbers, at most LINEAR_BINS
-    intervals apart. Only the ticks within the axis' limits are made: a
-    locator also returns one beyond each end, which matplotlib builds as a tick and never draws."""
+    intervals apart. Only the ticks within the axis' limits are made: a locator also returns one beyond
+    each end, which matplotlib builds as a tick and never draws. An axis a figure labelled itself
+    (a :class:`~matplotlib.ticker.FixedFormatter`: the bands of :class:`Band`) keeps its ticks."""
     for axis, limits in ((ax.xaxis, ax.get_xlim()), (ax.yaxis, ax.get_ylim())):
         if isinstance(axis.get_major_formatter(), FixedFormatter):  # a figure's own labelled ticks
             continue
@@ -207,9 +208,9 @@ def timeseries(
     """Each channel of ``samples`` (a DataFrame or ColumnTable) over its time ``t_s`` (s), with the
     warm-up cut, the kept stretch, the gaps and the stretches cut for motion or reorientation marked.
 
-    One panel, the channels in bands above each other, each band ticked in its channel's unit: the
-    channels share their time axis, and one panel costs a seventh of seven (matplotlib's fixed cost
-    of a panel and of its ticks was most of this figure's CPU).
+    One panel, the channels in bands above each other (:class:`Band`), each ticked in its channel's
+    unit, all on one time axis: one panel, not one per channel, as matplotlib's fixed cost of a panel
+    and of its ticks was most of this figure's CPU.
     """
     channels = [c for c in samples.columns if c not in ("t", "line")]
     fig, axs = panels(1, 1, *stacked(len(channels), TIME_ROW)[2:])
@@ -391,7 +392,7 @@ def warmup_series(ax, band: Band, t, removed, settling, spread, color: str, labe
 
 
 def settling_shown(ev: dict) -> tuple[bool, str | None]:
-    """Whether a channel's settling fit is drawn as evidence, and its verdict for the legend (or why it is not drawn)."""
+    """Whether a channel's settling fit is drawn as evidence, and its verdict for the legend (why not)."""
     model = ev.get("model")
     if ev.get("converged") is False:
         return False, "fit did not converge"
