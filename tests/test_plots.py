@@ -207,7 +207,7 @@ def test_the_warm_up_is_one_panel_with_a_band_per_sensor_kind_and_each_channels_
     fig = plots.warmup_figure(warmup_evidence(), 600.0, 0.0)
     (ax,) = fig.axes
     assert legend_texts(ax) == ["ax: fit, T = 10.0 min", "ay: fit did not converge", "az"]
-    assert [text.get_text() for text in ax.texts] == ["accel [m/s²]"]
+    assert [text.get_text() for text in ax.texts] == ["accel [10⁻³ m/s²]"]  # the band's labels span ±0.01 m/s²
     curves = [line for line in ax.get_lines() if line.get_marker() == "None"]
     assert len(curves) == 2  # the settling of ax alone (ay's did not converge), and the cut
 

@@ -293,7 +293,7 @@ class Band:
         return f"10{str(self.exponent).translate(SUPERSCRIPT)} " if self.exponent else ""
 
 
-SMALL, LARGE = 1e-3, 1e4  # labels of larger or smaller magnitude are written over a power of ten
+SMALL, LARGE = 1e-2, 1e4  # labels outside are written over a power of ten (1.5 [10⁻³ rad/s], not 0.0015)
 
 
 def mark_spans(ax, gaps: list[float], cuts: list[tuple[float, float]]) -> None:
