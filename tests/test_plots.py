@@ -161,6 +161,57 @@ def test_the_model_is_drawn_only_over_the_tau_the_fit_used():
     assert "left out: output filter" in labels and "left out: a hump found by refitting" in labels
 
 
+def band_labels(band: plots.Band) -> list[float]:
+    """A band's tick labels read back as numbers in its channel's unit."""
+    return [float(text.replace("−", "-")) * 10.0**band.exponent for _, text in band.ticks()]
+
+
+def test_each_channel_of_the_recording_is_ticked_in_its_own_unit_within_its_band():
+    band = plots.Band(base=2, lo=-0.23, hi=0.21)
+    positions = [y for y, _ in band.ticks()]
+    assert band_labels(band) == pytest.approx([-0.2, 0.0, 0.2])
+    assert all(2 + plots.BAND_MARGIN - 1e-12 <= y <= 3 - plots.BAND_MARGIN + 1e-12 for y in positions)
+    assert float(band.place(0.0)) == pytest.approx(2 + plots.BAND_MARGIN + (1 - 2 * plots.BAND_MARGIN) * 0.23 / 0.44)
+    assert band.scale_text() == ""
+
+
+def test_a_band_of_small_values_writes_its_labels_over_a_power_of_ten_in_its_unit():
+    band = plots.Band(base=0, lo=-7.5e-5, hi=6e-5)
+    assert band.exponent == -5 and band.scale_text() == "10⁻⁵ "
+    assert band_labels(band) == pytest.approx([-5e-5, 0.0, 5e-5])
+    assert [text for _, text in band.ticks()] == ["−5", "0", "5"]
+
+
+def test_a_constant_channel_gets_a_band_around_its_value():
+    band = plots.Band(base=0, lo=33.0, hi=33.0)
+    assert band.lo < 33.0 < band.hi
+    assert 33.0 in band_labels(band)
+
+
+def legend_texts(ax) -> list[str]:
+    return [text.get_text() for text in ax.get_legend().get_texts()]
+
+
+def test_bias_against_temperature_is_one_panel_per_sensor_kind_with_each_axis_coefficient():
+    temp = np.linspace(30.0, 34.0, 12)
+    means = {"temp_c": temp.tolist(), **{a: (2e-5 * temp).tolist() for a in AXES}}
+    coefficients = {a: {"value": -2.1e-5, "lo": -3e-5, "hi": -1e-5, "unit": "m/s^2/degC"} for a in AXES[:3]}
+    fig = plots.temperature_figure(means, coefficients)
+    accel, gyro = fig.axes
+    assert legend_texts(accel) == [f"{a}: −2.1×10⁻⁵ m/s²/°C" for a in AXES[:3]]
+    assert legend_texts(gyro) == ["gx", "gy", "gz"]  # no coefficient: the axis alone
+    assert accel.get_ylabel() == "bias − mean [m/s²]" and gyro.get_ylabel() == "bias − mean [rad/s]"
+
+
+def test_the_warm_up_is_one_panel_with_a_band_per_sensor_kind_and_each_channels_verdict():
+    fig = plots.warmup_figure(warmup_evidence(), 600.0, 0.0)
+    (ax,) = fig.axes
+    assert legend_texts(ax) == ["ax: fit, T = 10.0 min", "ay: fit did not converge", "az"]
+    assert [text.get_text() for text in ax.texts] == ["accel [10⁻³ m/s²]"]  # the band's labels span ±0.01 m/s²
+    curves = [line for line in ax.get_lines() if line.get_marker() == "None"]
+    assert len(curves) == 2  # the settling of ax alone (ay's did not converge), and the cut
+
+
 def test_a_long_reason_is_cut_at_a_word_on_the_figure():
     reason = "quantization steps dominate below this tau, as the checks' filter hint says for this recording"
     short = plots.short_reason(reason)
@@ -183,7 +234,7 @@ def test_the_warm_up_evidence_shows_the_settled_level_removed():
 def test_a_settling_fit_that_did_not_converge_is_named_and_not_drawn():
     channels = warmup_evidence()["channels"]
     assert plots.settling_shown(channels["ax"]) == (True, "fit, T = 10.0 min")
-    assert plots.settling_shown(channels["ay"]) == (False, "settling fit did not converge: not drawn")
+    assert plots.settling_shown(channels["ay"]) == (False, "fit did not converge")
     assert plots.settling_shown(channels["az"]) == (False, None)
     flat = np.asarray(channels["ay"]["block_mean"])
     level = plots.settled_level(channels["ay"], np.asarray(channels["ay"]["block_t_s"]), flat)
