@@ -510,7 +510,9 @@ def test_an_over_long_line_is_a_reject_and_a_warning(tmp_path):
     chunk_bytes=st.integers(1, 64),
     read_bytes=st.integers(1, 16),
 )
-def test_pieces_end_at_line_ends_and_carry_their_exact_line_count(tmp_path, monkeypatch, data, chunk_bytes, read_bytes):
+def test_pieces_end_at_line_ends_and_carry_the_offsets_of_their_lf(
+    tmp_path, monkeypatch, data, chunk_bytes, read_bytes
+):
     from allanflow.ingest import lines
 
     monkeypatch.setattr(lines, "READ_BYTES", read_bytes)
@@ -519,8 +521,31 @@ def test_pieces_end_at_line_ends_and_carry_their_exact_line_count(tmp_path, monk
     pieces = list(lines.read_ahead(lines.read_pieces(path, chunk_bytes=chunk_bytes)))
     assert b"".join(piece for piece, _ in pieces) == data
     for (piece, lf), (after, _) in zip(pieces, pieces[1:] + [(b"", None)]):
-        assert lf is None if b"\r" in piece else lf == piece.count(b"\n")
+        assert lf.tolist() == [i for i, byte in enumerate(piece) if byte == ord("\n")]
         assert piece.endswith(b"\n") or (piece.endswith(b"\r") and not after.startswith(b"\n")) or not after
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    data=st.lists(
+        st.sampled_from([b"12,3", b"x", b"\n", b"\r", b"\r\n", b"\xef\xbb\xbf", b"\xe4\xb8\xad", b""]), max_size=60
+    ).map(b"".join),
+    n_lookups=st.integers(0, 5),
+)
+def test_a_line_store_given_the_readers_lf_offsets_holds_the_lines_of_plain_splitting(data, n_lookups):
+    """The offsets a piece comes with (CRLF files made LF by deleting their CRs, lone CRs by replacing
+    them) give the lines, count and bulk lookups of splitting the text by hand."""
+    from allanflow.ingest.lines import LineStore
+
+    text = data[3:] if data.startswith(b"\xef\xbb\xbf") else data
+    expected = text.replace(b"\r\n", b"\n").replace(b"\r", b"\n").split(b"\n")
+    expected = expected[:-1] if expected[-1] == b"" else expected
+    offsets = np.asarray([i for i, byte in enumerate(data) if byte == ord("\n")], dtype=np.int64)
+    for store in (LineStore(data, line_ends=offsets), LineStore(data)):
+        assert len(store) == len(expected)
+        assert [store.raw(i) for i in range(len(store))] == expected
+        rows = np.arange(len(store))[::-1][:n_lookups]
+        assert store.raws(rows) == [expected[i] for i in rows]
 
 
 def _stamps(steps: list[int], start: int, bits: int) -> np.ndarray:

@@ -119,10 +119,11 @@ class _Utf8Stream:
 
 def read_pieces(
     path: str | Path, chunk_bytes: int | None = None, max_line_bytes: int | None = None
-) -> Iterator[tuple[bytes, int | None]]:
+) -> Iterator[tuple[bytes, np.ndarray]]:
     """The file's text in pieces of at most about ``chunk_bytes`` and CHUNK_LINES lines that each end at
-    a line end, so memory stays bounded whatever the file holds; each with its count of LF line ends
-    when it holds no CR (None when it does: CR and CRLF line ends are counted once normalised).
+    a line end, so memory stays bounded whatever the file holds; each with the offsets of its LF bytes
+    (found a read at a time, while the block is in the processor's cache: several times faster than one
+    pass over the piece, and on the reading thread).
 
     A piece ends after an LF, or after a CR that is not followed by LF, so a CRLF pair is never split.
     A line longer than ``max_line_bytes`` is never held: it becomes a TOO_LONG marker line with its
@@ -138,7 +139,7 @@ def read_pieces(
     pending = bytearray()
     tail = 0  # bytes of the unfinished line at the end of pending
     n_lines = 0  # line ends (LF and CR) read since the last piece: the CHUNK_LINES cap
-    n_lf = 0  # LF in pending (never in its unfinished line: an LF always ends one)
+    lf_offsets: list[np.ndarray] = []  # of the LF in pending (never in its unfinished line: an LF ends one)
     long_line: list | None = None  # [first bytes, length so far] of a line being skipped
     with stream:
         while block := _read(stream, read_bytes, path):
@@ -156,34 +157,51 @@ def read_pieces(
                     continue
                 pending += _too_long_line(long_line[0], long_line[1] + end)
                 long_line, start = None, end
+            lf = np.flatnonzero(np.frombuffer(block, dtype=np.uint8, offset=start) == 10)
+            lf_offsets.append(lf + len(pending))
             pending += memoryview(block)[start:]
             has_cr = block.find(b"\r", start) >= 0
-            lf = count_byte(block, 10, start)
-            n_lf += lf
-            n_lines += lf + (count_byte(block, 13, start) if has_cr else 0)
+            n_lines += lf.size + (count_byte(block, 13, start) if has_cr else 0)
             last = _last_line_end(block, start, has_cr)
             tail = len(block) - start - last if last else tail + len(block) - start
             if (len(pending) >= chunk_bytes or n_lines >= CHUNK_LINES) and len(pending) > tail:
-                yield _take(pending, len(pending) - tail, n_lf)
-                n_lines = n_lf = 0
+                yield _take(pending, len(pending) - tail, lf_offsets)
+                n_lines = 0
         if long_line is not None:
             pending += _too_long_line(long_line[0], long_line[1])
         if pending:
-            yield _take(pending, len(pending), n_lf)
+            yield _take(pending, len(pending), lf_offsets)
 
 
 def count_byte(data: bytes, value: int, start: int = 0) -> int:
-    """How often the byte ``value`` occurs in ``data[start:]`` (vectorised: several times bytes.count)."""
-    return int(np.count_nonzero(np.frombuffer(data, dtype=np.uint8, offset=start) == value))
+    """How often the byte ``value`` occurs in ``data[start:]`` (vectorised: several times bytes.count),
+    READ_BYTES at a time so that each comparison's result stays in the processor's cache."""
+    view = np.frombuffer(data, dtype=np.uint8, offset=start)
+    return sum(int(np.count_nonzero(view[at : at + READ_BYTES] == value)) for at in range(0, view.size, READ_BYTES))
 
 
-def _take(pending: bytearray, cut: int, n_lf: int) -> tuple[bytes, int | None]:
-    """The first ``cut`` bytes of ``pending``, removed from it (one copy), and their count of LF (all of
-    ``pending``'s, ``n_lf``) when they hold no CR."""
+def byte_offsets(data: bytes, value: int) -> np.ndarray:
+    """The offsets of the byte ``value`` in ``data``, found READ_BYTES at a time (see :func:`count_byte`)."""
+    return offsets_where(data, lambda block: block == value)
+
+
+def offsets_where(data: bytes, test) -> np.ndarray:
+    """The offsets of the bytes of ``data`` where ``test`` (of a uint8 array, elementwise) holds, tested
+    READ_BYTES at a time."""
+    view = np.frombuffer(data, dtype=np.uint8)
+    parts = [np.flatnonzero(test(view[at : at + READ_BYTES])) + at for at in range(0, view.size, READ_BYTES)]
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+
+
+def _take(pending: bytearray, cut: int, lf_offsets: list[np.ndarray]) -> tuple[bytes, np.ndarray]:
+    """The first ``cut`` bytes of ``pending``, removed from it (one copy), and the offsets of their LF
+    (all of ``lf_offsets``, which is emptied: the bytes past ``cut`` are an unfinished line)."""
     with memoryview(pending) as view, view[:cut] as head:
         piece = bytes(head)
     del pending[:cut]
-    return piece, (n_lf if piece.find(b"\r") < 0 else None)
+    offsets = np.concatenate(lf_offsets) if lf_offsets else np.zeros(0, dtype=np.int64)
+    lf_offsets.clear()
+    return piece, offsets
 
 
 def read_ahead(items: Iterator, ahead: int = 1) -> Iterator:
@@ -240,6 +258,17 @@ def _last_line_end(data: bytes, start: int = 0, has_cr: bool = True) -> int:
     return max(lf, cr - start if cr else 0)
 
 
+def lf_line_ends(data: bytes, lf: np.ndarray | None = None) -> tuple[bytes, np.ndarray | None]:
+    """``data`` with its CRLF and lone CR line ends as LF, and the offsets of its LF then when ``lf``
+    gives them before. When every CR is part of a CRLF pair (a Windows file), deleting the CRs does it
+    in one pass, about twice as fast as replacing the pairs, and each LF moves back by the CRs before it."""
+    view = np.frombuffer(data, dtype=np.uint8)
+    cr = byte_offsets(data, 13)
+    if cr.size and cr[-1] + 1 < view.size and (view[cr + 1] == 10).all():
+        return data.translate(None, b"\r"), (None if lf is None else lf - np.searchsorted(cr, lf))
+    return data.replace(b"\r\n", b"\n").replace(b"\r", b"\n"), None
+
+
 class LineStore:
     """The lines of a text file (BOM removed, LF/CRLF/CR all ending a line), indexed without copying.
 
@@ -252,25 +281,30 @@ class LineStore:
         data: bytes,
         encoding: str = "utf-8",
         strip_bom: bool = True,
-        line_ends: int | None = None,
+        line_ends: np.ndarray | None = None,
     ) -> None:
-        """``line_ends``: the count of LF in ``data`` when the reader knows it (it then holds no CR)."""
+        """``line_ends``: the offsets of the LF bytes in ``data`` when the reader knows them."""
         if strip_bom and data.startswith(b"\xef\xbb\xbf"):
             data = data[3:]
-        has_cr = b"\r" in data
-        if has_cr:
-            data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
-        if has_cr or line_ends is None:
-            line_ends = count_byte(data, 10)
+            line_ends = None if line_ends is None else line_ends - 3
+        if b"\r" in data:
+            data, line_ends = lf_line_ends(data, line_ends)
         self.data = data
-        self.n_lines = line_ends + (1 if data and not data.endswith(b"\n") else 0)
-        self._starts, self._ends = self._offsets(data[:HEAD_BYTES])
-        self._complete = len(data) <= HEAD_BYTES
         self.encoding = encoding
+        if line_ends is None:
+            self.n_lines = count_byte(data, 10) + (1 if data and not data.endswith(b"\n") else 0)
+            self._starts, self._ends = self._offsets(data[:HEAD_BYTES])
+            self._complete = len(data) <= HEAD_BYTES
+            return
+        self._starts, self._ends = self._offsets(data, line_ends)
+        self.n_lines = self._ends.size
+        self._complete = True
 
     @staticmethod
-    def _offsets(data: bytes) -> tuple[np.ndarray, np.ndarray]:
-        ends = np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == 10)
+    def _offsets(data: bytes, ends: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The offsets where each line starts and ends (its LF, or the end of ``data``); ``ends``: the LF's."""
+        if ends is None:
+            ends = byte_offsets(data, 10)
         if data and not data.endswith(b"\n"):
             ends = np.append(ends, len(data))
         starts = np.concatenate([[0], ends[:-1] + 1]) if ends.size else np.zeros(0, dtype=np.int64)
@@ -293,6 +327,27 @@ class LineStore:
             self._starts, self._ends = self._offsets(self.data)
             self._complete = True
         return self.data[self._starts[i] : self._ends[i]]
+
+    def line_ends(self) -> np.ndarray:
+        """The offset in ``data`` just past each line's last byte (its LF, or the end of ``data``)."""
+        if not self._complete:
+            self._starts, self._ends = self._offsets(self.data)
+            self._complete = True
+        return self._ends
+
+    def raws(self, indices: np.ndarray) -> list[bytes]:
+        """The lines at the 0-based ``indices``, as :meth:`raw` gives them, looked up in one go."""
+        indices = np.asarray(indices, dtype=np.int64)
+        if not indices.size:
+            return []
+        past_head = indices[indices >= self._ends.size - 1] if not self._complete else indices[:0]
+        if past_head.size and self.n_lines - int(past_head.min()) <= TAIL_LINES:
+            return [self.raw(i) for i in indices.tolist()]
+        if past_head.size:
+            self._starts, self._ends = self._offsets(self.data)
+            self._complete = True
+        data = self.data
+        return [data[a:b] for a, b in zip(self._starts[indices].tolist(), self._ends[indices].tolist())]
 
     def _raw_from_end(self, i: int) -> bytes:
         data = self.data
@@ -328,6 +383,9 @@ class LineStore:
     def choose_encoding(self, candidates: tuple[str, ...]) -> str:
         """The first candidate that decodes the most of the first lines (UTF-8 before GB18030)."""
         head = self.head()
+        if _decodes(b"\n".join(head), candidates[0]):  # every line decodes: none can do better
+            self.encoding = candidates[0]
+            return candidates[0]
         best, best_ok = candidates[0], -1
         for enc in candidates:
             ok = sum(1 for line in head if _decodes(line, enc))
@@ -540,6 +598,17 @@ def _time_value(token: str, layout: Layout) -> float:
     return float(token) - layout.time_origin
 
 
+KNOWN_VERDICTS = 1 << 12  # distinct non-sample lines whose verdicts parse_lines keeps
+LOOKUP_LINES = 1 << 16  # lines looked up at a time by parse_lines (their bytes held at once)
+
+
+def _lines_in_blocks(store: LineStore, rows: np.ndarray) -> Iterator[tuple[int, bytes]]:
+    """(index, raw bytes) of the lines at ``rows``, looked up LOOKUP_LINES at a time."""
+    for at in range(0, rows.size, LOOKUP_LINES):
+        block = rows[at : at + LOOKUP_LINES]
+        yield from zip(block.tolist(), store.raws(block))
+
+
 def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout, duplicates: bool = True) -> Parsed:
     """The per-line classifier over the given 0-based line indices; ``duplicates``: whether a line that
     repeats the previous sample's is a reject (the caller may judge that over all the samples)."""
@@ -551,11 +620,14 @@ def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout, dupl
     recognised = 0
     resets: list[int] = []
     last = None
-    for i in rows:
-        i = int(i)
-        raw = store.raw(i)
-        long_reason = too_long_reason(raw)
-        verdict = ("reject", long_reason) if long_reason else classify(store.decode(raw), layout, index)
+    known: dict[bytes, tuple] = {}  # the verdicts of lines other than samples (garbage often repeats)
+    for i, raw in _lines_in_blocks(store, np.asarray(rows, dtype=np.int64)):
+        verdict = known.get(raw)
+        if verdict is None:
+            long_reason = too_long_reason(raw)
+            verdict = ("reject", long_reason) if long_reason else classify(store.decode(raw), layout, index)
+            if verdict[0] != "sample" and len(known) < KNOWN_VERDICTS:
+                known[raw] = verdict
         if verdict[0] == "recognised":
             recognised += 1
         elif verdict[0] in ("reject", "reset"):
@@ -703,13 +775,13 @@ def _rows_of_other_field_counts(
     """Rows read cleanly that hold other than ``expected`` delimiters (polars reads an empty field past the
     last column as missing). One count of the chunk's delimiters tells whether there is any; only then
     are they counted line by line."""
-    data = np.frombuffer(store.data, dtype=np.uint8)
     start = store.start(first)
-    in_others = sum(store.raw(int(i)).count(delimiter) for i in np.flatnonzero(~ok) + first)
+    in_others = sum(raw.count(delimiter) for raw in store.raws(np.flatnonzero(~ok) + first))
     if count_byte(store.data, delimiter, start) - in_others == expected * int(ok.sum()):
         return np.zeros(ok.size, dtype=bool)
-    ends = np.flatnonzero(data == 10)
-    per_line = np.bincount(np.searchsorted(ends, np.flatnonzero(data == delimiter)), minlength=len(store))
+    per_line = np.bincount(
+        np.searchsorted(store.line_ends(), byte_offsets(store.data, delimiter)), minlength=len(store)
+    )
     return per_line[first : first + ok.size] != expected
 
 
@@ -841,11 +913,9 @@ def _lines_with_bytes_polars_passes(store: LineStore, first: int, n: int) -> np.
     flagged = np.zeros(n, dtype=bool)
     if store.data.isascii() and b"\x00" not in store.data:  # one pass each, far cheaper than a mask
         return flagged
-    data = np.frombuffer(store.data, dtype=np.uint8)
-    odd = np.flatnonzero((data >= 0x80) | (data == 0))
+    odd = offsets_where(store.data, lambda block: (block >= 0x80) | (block == 0))
     if odd.size:
-        ends = np.flatnonzero(data == 10)
-        rows = np.searchsorted(ends, odd) - first  # the line of each such byte
+        rows = np.searchsorted(store.line_ends(), odd) - first  # the line of each such byte
         flagged[np.unique(rows[(rows >= 0) & (rows < n)])] = True
     return flagged
 

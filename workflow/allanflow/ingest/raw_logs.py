@@ -327,7 +327,7 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
 
         return rosbag.ingest_stream(path, sensor, on_samples, lambda rows: on_rejects(rejects_frame(rows)))
     pieces = read_ahead(read_pieces(path, max_line_bytes=limits["max_line_bytes"]))
-    data, line_ends = next(pieces, (b"", 0))
+    data, line_ends = next(pieces, (b"", None))
     if not data or (len(data) < 1 << 20 and not data.strip()):
         raise IngestError(f"{path}: file is empty")
     sample = data[:100_000]
@@ -384,10 +384,14 @@ REJECT_BATCH = 1 << 16
 MIN_SAMPLES = 2  # fewer leave no sampling interval to check  # rejects turned into text and written at a time
 
 
-def _line_text(store: LineStore, index: int) -> str:
-    """Line ``index`` (0-based in its chunk) as a reject's text."""
-    raw = store.raw(index)
-    return reject_text(raw, store.decode(raw))
+def _reject_texts(store: LineStore, indices: np.ndarray) -> list[str]:
+    """The lines at ``indices`` (0-based in their chunk) as rejects' texts, each distinct line made once."""
+    raws = store.raws(indices)
+    texts: dict[bytes, str] = {}
+    for raw in raws:
+        if raw not in texts:
+            texts[raw] = reject_text(raw, store.decode(raw))
+    return [texts[raw] for raw in raws]
 
 
 class _Assembler:
@@ -456,7 +460,7 @@ class _Assembler:
         self.n_too_long += sum(reason.startswith(TOO_LONG_PREFIX) for reason in reasons)
         for at in range(0, lines.size, REJECT_BATCH):
             part = lines[at : at + REJECT_BATCH]
-            texts = [_line_text(store, int(line) - 1) for line in part]
+            texts = _reject_texts(store, part - 1)
             frame = pl.DataFrame(
                 {"line": as_series(part + self.lines_before), "reason": reasons[at : at + REJECT_BATCH], "text": texts},
                 schema=REJECT_SCHEMA,
