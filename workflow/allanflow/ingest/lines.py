@@ -35,7 +35,8 @@ HEAD_BYTES = 1 << 20
 TAIL_LINES = 100  # lines near the end of a chunk found by searching back
 
 
-CHUNK_BYTES = 64 << 20  # bytes of text per chunk: large enough for polars to use both cores
+CHUNK_BYTES = 32 << 20  # bytes of text per chunk: enough for polars to use both cores, and small enough
+# that the Parquet write of the last chunk, which nothing overlaps, stays short (64 MB: 0.2-0.4 s longer)
 CHUNK_LINES = 1 << 20  # lines per chunk at most: a chunk's per-line bookkeeping stays bounded
 READ_BYTES = 1 << 20  # bytes read at a time (at most the line limit, so a long line is seen growing)
 MAX_LINE_BYTES = 1 << 20  # default of limits.max_line_bytes: a longer line is rejected unread

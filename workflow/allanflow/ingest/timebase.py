@@ -224,8 +224,10 @@ def unwrap_counts(counts, nominal, reset_after, offset, last, origin, started):
 def _wrap_widths(step: np.ndarray, nominal: float) -> np.ndarray:
     """Per step back, the narrowest counter width it wraps (0: none): it lands within 10 nominal steps."""
     width = np.zeros(step.size, dtype=np.int64)
+    back = np.flatnonzero(step < 0)  # few: only they are judged
     for b in reversed(WRAP_BITS):
-        width[(step < 0) & (0 < step + 2.0**b) & (step + 2.0**b <= 10 * nominal)] = b
+        landed = step[back] + 2.0**b
+        width[back[(0 < landed) & (landed <= 10 * nominal)]] = b
     return width
 
 
