@@ -70,7 +70,7 @@ class TableWriter:
         self.pending: Future | None = None
 
     def write(self, frame: pl.DataFrame) -> None:
-        arrow = frame.to_arrow()
+        arrow = _as_arrow(frame)
         if self.writer is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.schema = arrow.schema
@@ -101,6 +101,15 @@ class TableWriter:
         if self.writer is not None:
             self.writer.close()
         self.partial.unlink(missing_ok=True)
+
+
+def _as_arrow(frame: pl.DataFrame) -> pa.Table:
+    """``frame`` as an Arrow table. Numeric columns go over one at a time, each in its own chunks: the
+    frame's ``to_arrow`` first copies every column into chunks aligned across columns (a parsed column
+    comes in one chunk per block polars parsed), which the Parquet writer does not need."""
+    if frame.width and all(dtype.is_numeric() or dtype == pl.Boolean for dtype in frame.dtypes):
+        return pa.table({name: pa.chunked_array(frame.get_column(name)) for name in frame.columns})
+    return frame.to_arrow()
 
 
 class CsvWriter:
