@@ -57,6 +57,22 @@ def test_line_ends_gzip_and_bom(tmp_path, newline, gz):
     assert result.samples.height == 20 and accounted(result)
 
 
+def test_a_crlf_log_reads_as_its_lf_copy_rejects_and_their_texts_included(tmp_path):
+    """A Windows log keeps its bytes (polars reads CRLF as it is): every sample, reject, reject text and
+    count is that of the same log with LF line ends."""
+    rows = mpu_rows(40)
+    rows[5], rows[9], rows[12], rows[20] = "FIFO overflow! \x13", "", "# debug", rows[20] + ",7"
+    rows[30] = rows[30].rsplit(",", 2)[0]
+    text = "\n".join([HEADER, *rows]) + "\n"
+    lf = ingest(write(tmp_path, "lf.log", text), MPU)
+    crlf = ingest(write(tmp_path, "crlf.log", text, newline="\r\n"), MPU)
+    assert crlf.samples.equals(lf.samples) and crlf.rejects == lf.rejects
+    assert [r[0] for r in lf.rejects] == [7, 14, 22, 32] and "FIFO overflow! \\x13" in lf.rejects[0][2]
+    assert {k: crlf.meta[k] for k in ("n_lines", "n_recognised", "n_samples", "n_rejects")} == {
+        k: lf.meta[k] for k in ("n_lines", "n_recognised", "n_samples", "n_rejects")
+    }
+
+
 def test_i2cdevlib_dialect_uses_config_rate(tmp_path):
     banner = ["Initializing I2C devices...", "Testing device connections...", "MPU6050 connection successful"]
     rows = [f"a/g:\t{i}\t-4\t16384\t0\t1\t-131" for i in range(30)]

@@ -259,22 +259,28 @@ def _last_line_end(data: bytes, start: int = 0, has_cr: bool = True) -> int:
     return max(lf, cr - start if cr else 0)
 
 
-def lf_line_ends(data: bytes, lf: np.ndarray | None = None) -> tuple[bytes, np.ndarray | None]:
-    """``data`` with its CRLF and lone CR line ends as LF, and the offsets of its LF then when ``lf``
-    gives them before. When every CR is part of a CRLF pair (a Windows file), deleting the CRs does it
-    in one pass, about twice as fast as replacing the pairs, and each LF moves back by the CRs before it."""
+def crlf_only(data: bytes) -> bool:
+    """Whether every CR of ``data`` is followed by an LF (the line ends of a Windows file)."""
     view = np.frombuffer(data, dtype=np.uint8)
     cr = byte_offsets(data, 13)
-    if cr.size and cr[-1] + 1 < view.size and (view[cr + 1] == 10).all():
-        return data.translate(None, b"\r"), (None if lf is None else lf - np.searchsorted(cr, lf))
-    return data.replace(b"\r\n", b"\n").replace(b"\r", b"\n"), None
+    return bool(cr.size) and cr[-1] + 1 < view.size and bool((view[cr + 1] == 10).all())
+
+
+def lf_line_ends(data: bytes) -> bytes:
+    """``data`` with its CRLF and lone CR line ends as LF (deleting the CRs when every one is part of a
+    CRLF pair: one pass, about twice as fast as replacing the pairs)."""
+    if crlf_only(data):
+        return data.translate(None, b"\r")
+    return data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
 
 
 class LineStore:
     """The lines of a text file (BOM removed, LF/CRLF/CR all ending a line), indexed without copying.
 
-    The line count is a plain byte count; the offsets of every line are only computed when a line past
-    the first HEAD_BYTES is asked for (the fast path of a clean file never asks).
+    Given the offsets of its LF bytes (as the reader finds them), every line's offsets are known at once,
+    and a file whose line ends are all CRLF keeps its bytes (polars reads them as they are; a line's
+    text ends before its CR). Otherwise CR and CRLF become LF, the line count is a plain byte count and
+    the offsets of every line are only computed when a line past the first HEAD_BYTES is asked for.
     """
 
     def __init__(
@@ -288,8 +294,9 @@ class LineStore:
         if strip_bom and data.startswith(b"\xef\xbb\xbf"):
             data = data[3:]
             line_ends = None if line_ends is None else line_ends - 3
-        if b"\r" in data:
-            data, line_ends = lf_line_ends(data, line_ends)
+        crlf = b"\r" in data and line_ends is not None and crlf_only(data)
+        if b"\r" in data and not crlf:
+            data, line_ends = lf_line_ends(data), None
         self.data = data
         self.encoding = encoding
         if line_ends is None:
@@ -297,18 +304,22 @@ class LineStore:
             self._starts, self._ends = self._offsets(data[:HEAD_BYTES])
             self._complete = len(data) <= HEAD_BYTES
             return
-        self._starts, self._ends = self._offsets(data, line_ends)
+        self._starts, self._ends = self._offsets(data, line_ends, crlf)
         self.n_lines = self._ends.size
         self._complete = True
 
     @staticmethod
-    def _offsets(data: bytes, ends: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The offsets where each line starts and ends (its LF, or the end of ``data``); ``ends``: the LF's."""
+    def _offsets(data: bytes, ends: np.ndarray | None = None, crlf: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The offsets where each line starts and ends (its LF, or the end of ``data``); ``ends``: the LF's;
+        ``crlf``: a line's text ends before a CR in front of its LF."""
         if ends is None:
             ends = byte_offsets(data, 10)
         if data and not data.endswith(b"\n"):
             ends = np.append(ends, len(data))
         starts = np.concatenate([[0], ends[:-1] + 1]) if ends.size else np.zeros(0, dtype=np.int64)
+        if crlf:
+            view = np.frombuffer(data, dtype=np.uint8)
+            ends = ends - ((ends > 0) & (view[np.maximum(ends - 1, 0)] == 13))
         return starts, ends
 
     def __len__(self) -> int:
