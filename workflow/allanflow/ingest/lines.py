@@ -738,7 +738,10 @@ def _fields_frame(
     schema = {name: (pl.Float64 if j in role_of else pl.Utf8) for j, name in enumerate(names[:-1])} | {"extra": pl.Utf8}
     if fast.time_origin and "t" in schema:
         schema["t"] = pl.Int64  # exact; the float comes after the origin is taken off
-    wanted = {*role_of, 0, n_fields - 1, n_fields}
+    # the first field's text is read for a stamp or a prefix, or to find comment lines ('#' first), when
+    # the piece holds a '#' at all (read as text it costs polars a quarter of its parse)
+    first_text = bool(stamp or fast.literal) or count_byte(store.data, ord("#"), store.start(first)) > 0
+    wanted = {*role_of, n_fields - 1, n_fields} | ({0} if first_text else set())
     try:
         frame = _read_delimited(
             store.data,
@@ -771,7 +774,7 @@ def _fields_frame(
     clean = clean & pl.col("extra").is_null() & pl.col(names[n_fields - 1]).is_not_null()
     if fast.literal:
         clean = clean & (pl.col(names[0]) == fast.literal).fill_null(False)
-    elif 0 not in role_of and not first_role:  # a line starting with '#' is a comment, whatever follows
+    elif 0 not in role_of and not first_role and first_text:  # a line starting with '#' is a comment
         head = pl.col("body" if stamp else names[0]).str.strip_chars_start()
         clean = clean & ~head.str.starts_with("#").fill_null(False)
     ok = frame.select(clean).to_series().to_numpy().copy()
