@@ -817,15 +817,19 @@ def _unstamped(frame: pl.DataFrame, field: str, stamp: str, role: str | None = N
     frame = frame.with_columns(pl.col(field).str.extract(FAST_STAMP, 0).alias("stamp"))
     prefix = pl.col("stamp")
     body = pl.col(field).str.slice(prefix.str.len_chars()).str.strip_chars()
+    # the stamp's time as a column of its own: each use of an expression evaluates it again
+    frame = frame.with_columns(
+        prefix.str.extract(rf"^\[?({STAMP_ISO if stamp == 'iso' else STAMP_OF_DAY})", 1).alias("moment")
+    )
+    moment = pl.col("moment")
     if stamp == "iso":
-        moment = prefix.str.extract(rf"^\[?({STAMP_ISO})", 1).str.replace(" ", "T", literal=True)
+        moment = moment.str.replace(" ", "T", literal=True)
         moment = moment.str.strptime(pl.Datetime("us"), "%Y-%m-%dT%H:%M:%S%.f", strict=False)
         host_t = moment.dt.epoch("us").cast(pl.Float64) / 1e6
     else:
-        of_day = prefix.str.extract(rf"^\[?({STAMP_OF_DAY})", 1)
-        whole = of_day.str.slice(0, 2).cast(pl.Int64) * 3600 + of_day.str.slice(3, 2).cast(pl.Int64) * 60
-        host_t = whole.cast(pl.Float64) + of_day.str.slice(6).cast(pl.Float64)
-    frame = frame.with_columns(host_t.alias("host_t"), body.alias("body")).drop("stamp")
+        whole = moment.str.slice(0, 2).cast(pl.Int64) * 3600 + moment.str.slice(3, 2).cast(pl.Int64) * 60
+        host_t = whole.cast(pl.Float64) + moment.str.slice(6).cast(pl.Float64)
+    frame = frame.with_columns(host_t.alias("host_t"), body.alias("body")).drop("stamp", "moment")
     if role is not None:
         value = pl.when(pl.col("body").str.contains(ASCII_NUMBER)).then(pl.col("body").cast(pl.Float64, strict=False))
         frame = frame.with_columns(value.alias(role))
