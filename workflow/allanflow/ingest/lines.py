@@ -176,17 +176,32 @@ def read_pieces(
 
 def count_byte(data: bytes, value: int, start: int = 0) -> int:
     """How often the byte ``value`` occurs in ``data[start:]`` (vectorised: several times bytes.count),
-    READ_BYTES at a time so that each comparison's result stays in the processor's cache."""
+    READ_BYTES at a time so that each comparison's result stays in the processor's cache.
+
+    Parameters
+    ----------
+    data : bytes
+        The text.
+    value : int
+        The byte (0-255).
+    start : int
+        The offset (bytes) counting starts at.
+
+    Returns
+    -------
+    int
+        The count.
+    """
     view = np.frombuffer(data, dtype=np.uint8, offset=start)
     return sum(int(np.count_nonzero(view[at : at + READ_BYTES] == value)) for at in range(0, view.size, READ_BYTES))
 
 
-def byte_offsets(data: bytes, value: int) -> np.ndarray:
+def _byte_offsets(data: bytes, value: int) -> np.ndarray:
     """The offsets of the byte ``value`` in ``data``, found READ_BYTES at a time (see :func:`count_byte`)."""
-    return offsets_where(data, lambda block: block == value)
+    return _offsets_where(data, lambda block: block == value)
 
 
-def offsets_where(data: bytes, test) -> np.ndarray:
+def _offsets_where(data: bytes, test) -> np.ndarray:
     """The offsets of the bytes of ``data`` where ``test`` (of a uint8 array, elementwise) holds, tested
     READ_BYTES at a time."""
     view = np.frombuffer(data, dtype=np.uint8)
@@ -259,17 +274,17 @@ def _last_line_end(data: bytes, start: int = 0, has_cr: bool = True) -> int:
     return max(lf, cr - start if cr else 0)
 
 
-def crlf_only(data: bytes) -> bool:
+def _crlf_only(data: bytes) -> bool:
     """Whether every CR of ``data`` is followed by an LF (the line ends of a Windows file)."""
     view = np.frombuffer(data, dtype=np.uint8)
-    cr = byte_offsets(data, 13)
+    cr = _byte_offsets(data, 13)
     return bool(cr.size) and cr[-1] + 1 < view.size and bool((view[cr + 1] == 10).all())
 
 
-def lf_line_ends(data: bytes) -> bytes:
+def _lf_line_ends(data: bytes) -> bytes:
     """``data`` with its CRLF and lone CR line ends as LF (deleting the CRs when every one is part of a
     CRLF pair: one pass, about twice as fast as replacing the pairs)."""
-    if crlf_only(data):
+    if _crlf_only(data):
         return data.translate(None, b"\r")
     return data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
 
@@ -294,9 +309,9 @@ class LineStore:
         if strip_bom and data.startswith(b"\xef\xbb\xbf"):
             data = data[3:]
             line_ends = None if line_ends is None else line_ends - 3
-        crlf = b"\r" in data and line_ends is not None and crlf_only(data)
+        crlf = b"\r" in data and line_ends is not None and _crlf_only(data)
         if b"\r" in data and not crlf:
-            data, line_ends = lf_line_ends(data), None
+            data, line_ends = _lf_line_ends(data), None
         self.data = data
         self.encoding = encoding
         if line_ends is None:
@@ -313,7 +328,7 @@ class LineStore:
         """The offsets where each line starts and ends (its LF, or the end of ``data``); ``ends``: the LF's;
         ``crlf``: a line's text ends before a CR in front of its LF."""
         if ends is None:
-            ends = byte_offsets(data, 10)
+            ends = _byte_offsets(data, 10)
         if data and not data.endswith(b"\n"):
             ends = np.append(ends, len(data))
         starts = np.concatenate([[0], ends[:-1] + 1]) if ends.size else np.zeros(0, dtype=np.int64)
@@ -341,14 +356,31 @@ class LineStore:
         return self.data[self._starts[i] : self._ends[i]]
 
     def line_ends(self) -> np.ndarray:
-        """The offset in ``data`` just past each line's last byte (its LF, or the end of ``data``)."""
+        """Where each line's text ends in ``data``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Per line (int64 byte offsets): where its line end starts (its CR or LF), or the end of ``data``.
+        """
         if not self._complete:
             self._starts, self._ends = self._offsets(self.data)
             self._complete = True
         return self._ends
 
     def raws(self, indices: np.ndarray) -> list[bytes]:
-        """The lines at the 0-based ``indices``, as :meth:`raw` gives them, looked up in one go."""
+        """The lines at ``indices``, as :meth:`raw` gives them, looked up in one go.
+
+        Parameters
+        ----------
+        indices : numpy.ndarray
+            0-based line indices (int).
+
+        Returns
+        -------
+        list of bytes
+            Each line's text without its line end, in the order of ``indices``.
+        """
         indices = np.asarray(indices, dtype=np.int64)
         if not indices.size:
             return []
@@ -795,7 +827,7 @@ def _rows_of_other_field_counts(
     if count_byte(store.data, delimiter, start) - in_others == expected * int(ok.sum()):
         return np.zeros(ok.size, dtype=bool)
     per_line = np.bincount(
-        np.searchsorted(store.line_ends(), byte_offsets(store.data, delimiter)), minlength=len(store)
+        np.searchsorted(store.line_ends(), _byte_offsets(store.data, delimiter)), minlength=len(store)
     )
     return per_line[first : first + ok.size] != expected
 
@@ -932,7 +964,7 @@ def _lines_with_bytes_polars_passes(store: LineStore, first: int, n: int) -> np.
     flagged = np.zeros(n, dtype=bool)
     if store.data.isascii() and b"\x00" not in store.data:  # one pass each, far cheaper than a mask
         return flagged
-    odd = offsets_where(store.data, lambda block: (block >= 0x80) | (block == 0))
+    odd = _offsets_where(store.data, lambda block: (block >= 0x80) | (block == 0))
     if odd.size:
         rows = np.searchsorted(store.line_ends(), odd) - first  # the line of each such byte
         flagged[np.unique(rows[(rows >= 0) & (rows < n)])] = True
