@@ -36,7 +36,7 @@ BIAS_FACTOR = 2 * math.log(2) / math.pi  # plateau of flicker noise in the Allan
 CONFIDENCE = 0.95
 N_BOOT = 60  # bootstrap draws per axis: the coverage of 100 (benchmarks/coverage_study.py, 40 trials x 6 rows)
 IRLS_ROUNDS = 4
-BISECTION_STEPS = 40  # a bound to 2^-40 of its bracket: far below the bootstrap's Monte-Carlo error
+BOUND_RTOL = 1e-7  # a profile bound's relative precision: far below the bootstrap's Monte-Carlo error
 
 ACCEL_UNITS = {"Q": "m/s", "N": "m/s^1.5", "B": "m/s^2", "K": "m/s^2.5", "R": "m/s^3"}
 GYRO_UNITS = {"Q": "rad", "N": "rad/s^0.5", "B": "rad/s", "K": "rad/s^1.5", "R": "rad/s^2"}
@@ -422,7 +422,10 @@ class _Profile:
 
 def _profile_bound(w: Weighted, avar, j, theta_hat, best, threshold, upward: bool) -> float:
     """The squared coefficient where the profile excess reaches ``threshold`` (bracketed by doubling,
-    then bisected)."""
+    then found by :func:`scipy.optimize.brentq`, the excess being continuous and monotone on each side
+    of the fit)."""
+    from scipy.optimize import brentq
+
     start = theta_hat[j]
     scale = max(start, 1e-6 * float(np.max(avar) / np.max(w.basis[:, j])))
     excess = _Profile(w, avar, j, best)
@@ -436,14 +439,10 @@ def _profile_bound(w: Weighted, avar, j, theta_hat, best, threshold, upward: boo
             if excess(hi) > threshold:
                 break
             hi *= 2
+        else:  # no value the curve rules out
+            return hi
         lo = start
-    for _ in range(BISECTION_STEPS):
-        mid = 0.5 * (lo + hi)
-        if (excess(mid) <= threshold) == upward:
-            lo = mid
-        else:
-            hi = mid
-    return lo if upward else hi
+    return brentq(lambda value: excess(value) - threshold, lo, hi, xtol=BOUND_RTOL * hi * 1e-3, rtol=BOUND_RTOL)
 
 
 def fit_ieee(table: pl.DataFrame, seed: int = 0, n_boot: int = N_BOOT) -> dict[str, dict]:
@@ -903,10 +902,10 @@ def run(
 def spectral_levels(trimmed_path: str, noise: dict, qc) -> dict[str, dict]:
     """Per fitted axis the Welch PSD's white level beside the Allan N (:mod:`allanflow.stats.spectrum`);
     a disagreement is also a warning."""
-    from allanflow.files import stage_table
+    from allanflow.files import ColumnTable
     from allanflow.stats import spectrum
 
-    trimmed = stage_table(trimmed_path)
+    trimmed = ColumnTable(trimmed_path)  # the fitted axes only (the allan stage checked the table's schema)
     out = {}
     for axis, terms in noise["axes"].items():
         level = spectrum.white_level(trimmed[axis].to_numpy(), qc.rate_hz)
