@@ -78,6 +78,37 @@ def test_batched_nnls_matches_scipy_one_problem_at_a_time(guess):
     assert (batch == 0).any() and (batch > 0).any()
 
 
+def test_a_guessed_face_solves_most_refits_without_the_one_at_a_time_fallback(monkeypatch):
+    import scipy.optimize
+
+    rng = np.random.default_rng(7)
+    basis = design(np.geomspace(0.01, 3600, 50))
+    theta = np.array([1e-8, 5e-6, 2e-8, 2e-10, 1e-13])
+    draws = (basis @ theta) * rng.chisquare(200, (80, 50)) / 200  # close to the truth: mostly its face
+    calls = []
+    scipys = scipy.optimize.nnls
+    monkeypatch.setattr(scipy.optimize, "nnls", lambda *a, **k: calls.append(1) or scipys(*a, **k))
+    fitted = nnls_batch(basis, draws, draws * 0.1)
+    assert len(calls) == 80  # no guess: every problem one at a time
+    calls.clear()
+    assert np.allclose(nnls_batch(basis, draws, draws * 0.1, guess=fitted), fitted, rtol=1e-9, atol=1e-12 * theta)
+    assert len(calls) < 8  # each refit started on its own optimum's face: proved optimal there
+
+
+@pytest.mark.parametrize("threshold", [0.0, -1e-15, 1e-300, -1.0])  # -1: below even the fit's own excess
+def test_a_profile_bound_at_a_threshold_of_zero_is_found_beside_the_fit(threshold):
+    from allanflow.stats.fit import _profile_bound, _wrss
+
+    # one planted term, a short record: most terms are fitted at zero, where a threshold of 0 leaves no
+    # sign change between the fit and the bracket's end for a root finder to use
+    fit = point_fit(adev_table(NoiseTerms(N=3e-3), 0.5, seed=1, rate=100.0))
+    best = _wrss(fit.basis, fit.avar, fit.sigma, fit.theta)
+    for j in range(len(TERMS)):
+        lo = _profile_bound(fit.weighted, fit.avar, j, fit.theta, best, threshold, upward=False)
+        hi = _profile_bound(fit.weighted, fit.avar, j, fit.theta, best, threshold, upward=True)
+        assert 0.0 <= lo <= fit.theta[j] <= hi
+
+
 def test_planted_white_noise_and_random_walk_are_recovered_within_their_intervals():
     truth = NoiseTerms(N=3e-3, K=3e-5)
     fitted = fit_ieee(adev_table(truth, 100, seed=1, rate=2.0))

@@ -57,8 +57,8 @@ def test_welch_in_chunks_is_scipys_welch_of_the_whole_record(monkeypatch):
 
 @pytest.mark.parametrize("dof", [2, 16, 700, 20_000])
 @pytest.mark.parametrize("q", [0.025, 0.5, 0.975])
-def test_chi2_quantile_is_scipy_stats(q, dof):
-    from allanflow.stats.spectrum import chi2_quantile
+def test_the_spectral_levels_chi2_quantile_is_scipy_stats(q, dof):
+    from allanflow.stats.confidence import chi2_quantile
     from scipy import stats
 
-    assert chi2_quantile(q, dof) == pytest.approx(stats.chi2.ppf(q, dof), rel=1e-12)
+    assert float(chi2_quantile(q, dof)) == pytest.approx(stats.chi2.ppf(q, dof), rel=1e-12)

@@ -148,13 +148,13 @@ def peer_uid(conn: socket.socket) -> int | None:
 def _wait_for_child(sock: socket.socket, pid: int) -> int:
     """The child's exit status; the signals this process gets are passed on to the child."""
 
-    def pass_on(signum, frame):
+    def pass_on(signum, _stack_frame):
         try:
             os.kill(pid, signum)
         except ProcessLookupError:
             pass
 
-    for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT):
+    for signum in PASSED_SIGNALS:
         signal.signal(signum, pass_on)
     try:
         reply = read_frame(sock)

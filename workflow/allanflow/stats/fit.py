@@ -442,6 +442,8 @@ def _profile_bound(w: Weighted, avar, j, theta_hat, best, threshold, upward: boo
         else:  # no value the curve rules out
             return hi
         lo = start
+    if excess(start) >= threshold:  # a threshold at or below the fit's own excess (zero): the bound is the fit
+        return start
     return brentq(lambda value: excess(value) - threshold, lo, hi, xtol=BOUND_RTOL * hi * 1e-3, rtol=BOUND_RTOL)
 
 
@@ -901,7 +903,23 @@ def run(
 
 def spectral_levels(trimmed_path: str, noise: dict, qc) -> dict[str, dict]:
     """Per fitted axis the Welch PSD's white level beside the Allan N (:mod:`allanflow.stats.spectrum`);
-    a disagreement is also a warning."""
+    a disagreement is also a warning.
+
+    Parameters
+    ----------
+    trimmed_path : str
+        The session's trimmed.parquet (samples in SI: m/s^2, rad/s).
+    noise : dict
+        noise.json as built so far: its ``axes`` (the fitted terms, SI) are read, its ``warnings``
+        extended.
+    qc : allanflow.contracts.QC
+        The session's qc.json (its ``rate_hz`` and each axis' filter time constant).
+
+    Returns
+    -------
+    dict
+        Per axis the noise.json ``spectral`` entry (:func:`allanflow.stats.spectrum.cross_check`).
+    """
     from allanflow.files import ColumnTable
     from allanflow.stats import spectrum
 

@@ -45,6 +45,8 @@ def white_level(y: np.ndarray, rate_hz: float) -> dict:
     that of one bin, chi-squared with 2K degrees of freedom (Welch 1967; Percival & Walden 1993,
     sec. 6.17), which the averaging over the band's bins only narrows.
     """
+    from allanflow.stats.confidence import chi2_quantile
+
     y = np.asarray(y, dtype=float)
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         return _none(0, f"rate {rate_hz!r} Hz is not a positive number")
@@ -58,9 +60,9 @@ def white_level(y: np.ndarray, rate_hz: float) -> dict:
     if band is None:
         return _none(segments, "no flat band of half a decade in the spectrum")
     dof = 2 * segments
-    level = float(np.median(psd[band])) / chi2_quantile(0.5, dof) * dof
+    level = float(np.median(psd[band])) / float(chi2_quantile(0.5, dof)) * dof
     tail = (1 - CONFIDENCE) / 2
-    lo, hi = level * dof / chi2_quantile(1 - tail, dof), level * dof / chi2_quantile(tail, dof)
+    lo, hi = level * dof / float(chi2_quantile(1 - tail, dof)), level * dof / float(chi2_quantile(tail, dof))
     return {
         "N": math.sqrt(level / 2),
         "lo": math.sqrt(lo / 2),
@@ -71,38 +73,50 @@ def white_level(y: np.ndarray, rate_hz: float) -> dict:
     }
 
 
-def chi2_quantile(q: float, dof: float) -> float:
-    """The ``q`` quantile of chi-squared with ``dof`` degrees of freedom: twice the inverse of the
-    regularized lower incomplete gamma function at dof / 2 (what :func:`scipy.stats.chi2.ppf` returns;
-    scipy.special, whose import is a small part of scipy.stats')."""
-    from scipy import special
-
-    return 2.0 * float(special.gammaincinv(dof / 2.0, q))
-
-
 CHUNK_SEGMENTS = 1024  # Welch segments transformed at a time: about 100 MB of work arrays at 4096 points
 
 
 def welch_in_chunks(y: np.ndarray, rate_hz: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`scipy.signal.welch` of ``y`` (Hann, half-overlapping segments of ``nperseg``, the record's
-    mean removed, one-sided density) computed CHUNK_SEGMENTS segments at a time.
+    """:func:`scipy.signal.welch` of ``y`` (Hann, half-overlapping segments, the record's mean removed,
+    one-sided density) computed CHUNK_SEGMENTS segments at a time.
 
+    Parameters
+    ----------
+    y : numpy.ndarray
+        Rate samples (SI: m/s^2 or rad/s), evenly spaced.
+    rate_hz : float
+        Sampling rate (Hz).
+    nperseg : int
+        Samples per segment.
+
+    Returns
+    -------
+    f, psd : numpy.ndarray
+        Frequencies (Hz) and the one-sided PSD ((unit of y)^2 / Hz) there.
+
+    Notes
+    -----
     Each chunk starts where the previous one's last segment did not reach, so every segment of the whole
     record's Welch average is in exactly one chunk, and the segment-weighted mean of the chunks' PSDs is
     that average: a day at 1 kHz then needs a few hundred MB, not the record's size several times over.
-    The record's mean is removed rather than each segment's (Welch's ``detrend="constant"``, a third of
-    its time): a constant in a segment reaches only bins 0 and 1 of the periodic Hann window's
-    transform, below the plateau's lowest bin (MIN_BIN_FACTOR), so the two give the same PSD there.
+    The record's mean is removed (from each chunk as it is taken) rather than each segment's (Welch's
+    ``detrend="constant"``, a third of its time): a constant in a segment reaches only bins 0 and 1 of
+    the periodic Hann window's transform, below the plateau's lowest bin (MIN_BIN_FACTOR), so the two
+    give the same PSD there.
+
+    References
+    ----------
+    Welch, P. D. (1967), IEEE Trans. Audio Electroacoust. 15(2), 70-73.
     """
     from scipy import signal
 
-    y = y - np.mean(y)
+    mean = float(np.mean(y))
     step = nperseg // 2
     total = (y.size - step) // step
     psd_sum, f = 0.0, None
     for first in range(0, total, CHUNK_SEGMENTS):
         count = min(CHUNK_SEGMENTS, total - first)
-        piece = y[first * step : (first + count + 1) * step]
+        piece = y[first * step : (first + count + 1) * step] - mean
         f, psd = signal.welch(piece, fs=rate_hz, window="hann", nperseg=nperseg, noverlap=step, detrend=False)
         psd_sum = psd_sum + psd * count
     return f, psd_sum / total
