@@ -198,6 +198,7 @@ def read_exactly(sock: socket.socket, n: int) -> bytes | None:
 
 
 def owned_private_folder(path: str) -> bool:
+    """Whether ``path`` is a real folder (no symbolic link) of this user that no other user may enter."""
     try:
         info = os.lstat(path)
     except OSError:
