@@ -4,7 +4,16 @@ same samples (values to the bit), the same rejects with the same reasons, on any
 from __future__ import annotations
 
 import numpy as np
-from allanflow.ingest.lines import Layout, LineStore, parse_lines, parse_table, single_delimiter_layout
+import pytest
+from allanflow.ingest.lines import (
+    HOST_STAMP,
+    Layout,
+    LineStore,
+    host_seconds,
+    parse_lines,
+    parse_table,
+    single_delimiter_layout,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -136,6 +145,47 @@ def test_host_stamps_glued_to_the_first_field_are_read_in_one_go(monkeypatch):
     parsed = parse_table(LineStore("\n".join(rows).encode()), 0, STAMPED_CSV)
     assert parsed.lines.tolist() == [1, 2, 3, 4, 5]
     assert np.asarray(parsed.cols["host_t"]).tolist() == [1710806390.0 + 0.25 * i for i in range(5)]
+
+
+STAMP_SHAPES = st.tuples(
+    st.sampled_from(["", "["]),
+    st.integers(0, 6),  # digits of the fraction
+    st.sampled_from([" -> ", ">", " | ", ";", "\t", " ", "  ->  "]),
+)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    shape=STAMP_SHAPES,
+    stamps=st.lists(
+        st.tuples(st.integers(0, 99), st.integers(0, 99), st.integers(0, 10**6 - 1)), min_size=1, max_size=20
+    ),
+)
+def test_stamps_of_the_first_lines_shape_are_read_from_its_bytes(shape, stamps):
+    """Every line of the first line's stamp shape is read without regular expressions, to the seconds
+    host_seconds gives (any two digits are taken as hours, minutes, seconds, as it takes them)."""
+    bracket, places, separator = shape
+    texts = []
+    for hours, minutes, micros in stamps:
+        seconds = f"{micros // 10**4:02d}" + (f".{micros % 10**places:0{places}d}" if places else "")
+        texts.append(f"{bracket}{hours:02d}:{minutes:02d}:{seconds}{']' if bracket else ''}{separator}")
+    rows = [text + f"{i},{10 * i},10,{i},-3,16384,-1000,1,2,131" for i, text in enumerate(texts)]
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr("allanflow.ingest.lines.classify", None)  # any line by line reading would fail
+        patch.setattr("allanflow.ingest.lines._unstamped", None)  # and any regular expression
+        parsed = parse_table(LineStore("\n".join(rows).encode()), 0, STAMPED_CSV)
+    expected = [host_seconds(HOST_STAMP.match(text).group("stamp")) for text in texts]
+    assert parsed.lines.tolist() == list(range(1, len(rows) + 1))
+    assert np.asarray(parsed.cols["host_t"]).tolist() == expected
+
+
+def test_stamps_of_other_shapes_than_the_first_lines_are_read_vectorised_too(monkeypatch):
+    texts = ["10:00:00.000 -> ", "10:00:00.01 -> ", "[10:00:00.020] ", "10:00:00.030 ->  ", "10:00:00.040 -> "]
+    rows = [text + f"{i},{10 * i},10,{i},-3,16384,-1000,1,2,131" for i, text in enumerate(texts)]
+    monkeypatch.setattr("allanflow.ingest.lines.classify", None)
+    parsed = parse_table(LineStore("\n".join(rows).encode()), 0, STAMPED_CSV)
+    assert parsed.lines.tolist() == [1, 2, 3, 4, 5]
+    assert np.asarray(parsed.cols["host_t"]).tolist() == [36_000.0, 36_000.01, 36_000.02, 36_000.03, 36_000.04]
 
 
 def spiked_rows(n: int, spikes: list[tuple[int, int, int]]) -> list[int]:

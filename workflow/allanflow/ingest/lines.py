@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
+from numpy.lib.stride_tricks import sliding_window_view
 
 from allanflow.errors import IngestError
 
@@ -367,6 +368,11 @@ class LineStore:
             self._starts, self._ends = self._offsets(self.data)
             self._complete = True
         return self._ends
+
+    def line_starts(self) -> np.ndarray:
+        """Where each line starts in ``data`` (int64 byte offsets, one per line)."""
+        self.line_ends()
+        return self._starts
 
     def raws(self, indices: np.ndarray) -> list[bytes]:
         """The lines at ``indices``, as :meth:`raw` gives them, looked up in one go.
@@ -799,7 +805,10 @@ def _fields_frame(
     quantities = [q for q in fast.quantities if q != "host_t"]
     clean = pl.lit(True)
     if stamp:
-        frame = _unstamped(frame, names[0], stamp, first_role)
+        if stamp == "of day":
+            frame = _unstamped_of_day(frame, names[0], store, first, first_role)
+        else:
+            frame = _unstamped(frame, names[0], stamp, first_role)
         clean = pl.col("host_t").is_not_null()
         quantities.append("host_t")
     clean = clean & pl.all_horizontal([pl.col(q).abs() < FLOAT_LIMIT for q in quantities]).fill_null(False)
@@ -863,9 +872,82 @@ def _unstamped(frame: pl.DataFrame, field: str, stamp: str, role: str | None = N
         host_t = whole.cast(pl.Float64) + moment.str.slice(6).cast(pl.Float64)
     frame = frame.with_columns(host_t.alias("host_t"), body.alias("body")).drop("stamp", "moment")
     if role is not None:
-        value = pl.when(pl.col("body").str.contains(ASCII_NUMBER)).then(pl.col("body").cast(pl.Float64, strict=False))
-        frame = frame.with_columns(value.alias(role))
+        frame = frame.with_columns(_number(pl.col("body")).alias(role))
     return frame
+
+
+def _number(text: pl.Expr) -> pl.Expr:
+    """The value of a field's text that NUMBER (ASCII) matches, else null."""
+    return pl.when(text.str.contains(ASCII_NUMBER)).then(text.cast(pl.Float64, strict=False))
+
+
+def _unstamped_of_day(frame: pl.DataFrame, field: str, store: LineStore, first: int, role: str | None) -> pl.DataFrame:
+    """:func:`_unstamped` of time-of-day stamps: those of the first line's shape are read from the lines'
+    bytes (:func:`_stamps_shaped_as_the_first`), any other with polars' regular expressions."""
+    found = _stamps_shaped_as_the_first(store, first, frame.height)
+    if found is None:
+        return _unstamped(frame, field, "of day", role)
+    width, seconds, shaped = found
+    frame = frame.with_columns(as_series(seconds).alias("host_t"), pl.col(field).str.slice(width).alias("body"))
+    if role is not None:
+        frame = frame.with_columns(_number(pl.col("body")).alias(role))
+    others = np.flatnonzero(~shaped)
+    if others.size:
+        at = as_series(others)
+        read = _unstamped(frame.select(pl.col(field).gather(at)), field, "of day", role)
+        columns = ["host_t", "body"] + ([role] if role else [])
+        frame = frame.with_columns(frame[c].scatter(at, read[c]) for c in columns)
+    return frame
+
+
+# FAST_STAMP's time-of-day form, its digits in groups (hours, minutes, seconds, fraction)
+OF_DAY_PREFIX = re.compile(
+    rb"\[?([0-9]{2}):([0-9]{2}):([0-9]{2})(?:\.([0-9]{1,6}))?\]?[ \t]*(?:->|>|\||,|;|\t| )[ \t]*"
+)
+
+
+def _stamps_shaped_as_the_first(store: LineStore, first: int, n: int) -> tuple[int, np.ndarray, np.ndarray] | None:
+    """The time-of-day stamps of the ``n`` lines from ``first`` on that start as the first line does.
+
+    A serial monitor writes every stamp alike (``10:00:00.000 -> ``), so most lines hold the first
+    line's stamp and separator byte for byte but for the digits. Those are read from the bytes, with no
+    text made: a line starts so when each of its first bytes is a digit where the first line's is and
+    the same byte elsewhere, and the byte that follows is neither a space nor a tab (FAST_STAMP would
+    take those into the stamp).
+
+    Returns
+    -------
+    tuple or None
+        The stamp's width with its separator (bytes); per line its seconds as :func:`host_seconds` gives
+        them (float64, meaningless where the line does not start so); per line whether it does (bool).
+        None when the first line does not start with a time-of-day stamp.
+    """
+    head = store.raw(first)
+    match = OF_DAY_PREFIX.match(head)
+    if match is None:
+        return None
+    width = match.end()
+    starts = store.line_starts()[first : first + n]
+    shaped = store.line_ends()[first : first + n] - starts > width
+    # each line's first bytes and the one after, in one pass over the data (a shorter line reads the data's start)
+    window = sliding_window_view(np.frombuffer(store.data, dtype=np.uint8), width + 1)
+    lines = window[np.where(shaped, starts, 0)]
+    template = np.frombuffer(head[:width], dtype=np.uint8)
+    is_digit = (template >= 48) & (template <= 57)
+    shaped &= np.all(lines[:, :width][:, ~is_digit] == template[~is_digit], axis=1)
+    shaped &= np.all(lines[:, :width][:, is_digit] - np.uint8(48) < 10, axis=1)  # below '0' wraps round to 208 on
+    shaped &= (lines[:, width] != 32) & (lines[:, width] != 9)
+
+    def number(group: int) -> np.ndarray:
+        value = np.zeros(n, dtype=np.int64)
+        for k in range(*match.span(group)):
+            value = value * 10 + (lines[:, k] - np.uint8(48))
+        return value
+
+    scale = 10 ** len(match.group(4) or b"")
+    fraction = number(4) if match.group(4) else 0
+    whole = (number(1) * 3600 + number(2) * 60).astype(np.float64)
+    return width, whole + (number(3) * scale + fraction) / scale, shaped
 
 
 def _stamp_form(store: LineStore, first: int, layout: Layout) -> tuple[str, Layout, bool] | None:
