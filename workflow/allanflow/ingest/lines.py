@@ -883,15 +883,17 @@ def _number(text: pl.Expr) -> pl.Expr:
 
 def _unstamped_of_day(frame: pl.DataFrame, field: str, store: LineStore, first: int, role: str | None) -> pl.DataFrame:
     """:func:`_unstamped` of time-of-day stamps: those of the first line's shape are read from the lines'
-    bytes (:func:`_stamps_shaped_as_the_first`), any other with polars' regular expressions."""
+    bytes (:func:`_stamps_shaped_as_the_first`), any other line that starts as a stamp can (a digit or
+    '[') with polars' regular expressions."""
     found = _stamps_shaped_as_the_first(store, first, frame.height)
     if found is None:
         return _unstamped(frame, field, "of day", role)
-    width, seconds, shaped = found
-    frame = frame.with_columns(as_series(seconds).alias("host_t"), pl.col(field).str.slice(width).alias("body"))
+    width, seconds, shaped, may_be_stamped = found
+    host_t = pl.when(as_series(shaped)).then(as_series(seconds))
+    frame = frame.with_columns(host_t.alias("host_t"), pl.col(field).str.slice(width).alias("body"))
     if role is not None:
         frame = frame.with_columns(_number(pl.col("body")).alias(role))
-    others = np.flatnonzero(~shaped)
+    others = np.flatnonzero(may_be_stamped & ~shaped)
     if others.size:
         at = as_series(others)
         read = _unstamped(frame.select(pl.col(field).gather(at)), field, "of day", role)
@@ -906,7 +908,9 @@ OF_DAY_PREFIX = re.compile(
 )
 
 
-def _stamps_shaped_as_the_first(store: LineStore, first: int, n: int) -> tuple[int, np.ndarray, np.ndarray] | None:
+def _stamps_shaped_as_the_first(
+    store: LineStore, first: int, n: int
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray] | None:
     """The time-of-day stamps of the ``n`` lines from ``first`` on that start as the first line does.
 
     A serial monitor writes every stamp alike (``10:00:00.000 -> ``), so most lines hold the first
@@ -919,8 +923,9 @@ def _stamps_shaped_as_the_first(store: LineStore, first: int, n: int) -> tuple[i
     -------
     tuple or None
         The stamp's width with its separator (bytes); per line its seconds as :func:`host_seconds` gives
-        them (float64, meaningless where the line does not start so); per line whether it does (bool).
-        None when the first line does not start with a time-of-day stamp.
+        them (float64, meaningless where the line does not start so); per line whether it does (bool);
+        per line whether it starts with a digit or '[', as any stamp does. None when the first line does
+        not start with a time-of-day stamp.
     """
     head = store.raw(first)
     match = OF_DAY_PREFIX.match(head)
@@ -930,8 +935,8 @@ def _stamps_shaped_as_the_first(store: LineStore, first: int, n: int) -> tuple[i
     starts = store.line_starts()[first : first + n]
     shaped = store.line_ends()[first : first + n] - starts > width
     # each line's first bytes and the one after, in one pass over the data (a shorter line reads the data's start)
-    window = sliding_window_view(np.frombuffer(store.data, dtype=np.uint8), width + 1)
-    lines = window[np.where(shaped, starts, 0)]
+    view = np.frombuffer(store.data, dtype=np.uint8)
+    lines = sliding_window_view(view, width + 1)[np.where(shaped, starts, 0)]
     template = np.frombuffer(head[:width], dtype=np.uint8)
     is_digit = (template >= 48) & (template <= 57)
     shaped &= np.all(lines[:, :width][:, ~is_digit] == template[~is_digit], axis=1)
@@ -947,7 +952,9 @@ def _stamps_shaped_as_the_first(store: LineStore, first: int, n: int) -> tuple[i
     scale = 10 ** len(match.group(4) or b"")
     fraction = number(4) if match.group(4) else 0
     whole = (number(1) * 3600 + number(2) * 60).astype(np.float64)
-    return width, whole + (number(3) * scale + fraction) / scale, shaped
+    first_byte = view[starts]
+    may_be_stamped = (first_byte - np.uint8(48) < 10) | (first_byte == ord("["))
+    return width, whole + (number(3) * scale + fraction) / scale, shaped, may_be_stamped
 
 
 def _stamp_form(store: LineStore, first: int, layout: Layout) -> tuple[str, Layout, bool] | None:
