@@ -97,6 +97,38 @@ def test_problems_are_one_line_and_change_nothing(project, raw, kwargs, message)
     assert config.read_bytes() == before
 
 
+PHONE = {"format": "csv", "columns": {"t": "time_s", "ax": "ax", "ay": "ay", "az": "az"}}
+
+
+@pytest.mark.parametrize(
+    ("text", "sensor", "message"),
+    [
+        (
+            b"time_s,ax,ay,az\n0,0,0,9.8\n0.01,0,0,9.8\n",
+            PHONE | {"columns": PHONE["columns"] | {"t": "time"}},
+            "raw/phone.csv:1: header lacks column(s) time named in columns: (the config is unchanged)",
+        ),
+        (b"\x1f\x8b\x08\x00broken", PHONE, "raw/phone.csv: broken gzip stream"),
+        (b"\x00" * 4096, PHONE, "raw/phone.csv: binary file, expected a text log (csv)"),
+    ],
+)
+def test_a_log_its_sensor_cannot_read_is_refused_now(project, text, sensor, message):
+    """The log's first lines are read as ingest reads them: a column named wrong is one line now, not a
+    failed session after the run."""
+    config = project / "config.yaml"
+    before = config.read_bytes()
+    (project / "raw" / "phone.csv").write_bytes(text)
+    with pytest.raises(ConfigError) as raised:
+        add_session(config, "raw/phone.csv", "phone", new_sensor=sensor)
+    assert str(raised.value).startswith(message) and "\n" not in str(raised.value)
+    assert config.read_bytes() == before
+
+
+def test_a_log_its_sensor_reads_is_added(project):
+    (project / "raw" / "phone.csv").write_bytes(b"time_s,ax,ay,az\n0,0,0,9.8\n0.01,0,0,9.8\n")
+    assert add_session(project / "config.yaml", "raw/phone.csv", "phone", new_sensor=PHONE) == "phone"
+
+
 def test_the_command_line_prints_one_line(project):
     run = [sys.executable, "-m", "allanflow.cli", "add", "raw/unit_c.log.gz", "--sensor", "mpu6050", "--warmup", "soon"]
     done = subprocess.run(run, cwd=project, capture_output=True, text=True)

@@ -71,3 +71,14 @@ def test_bounds_of_terms_the_curve_hides_cover_planted_truths():
         for term in TERMS:
             hits[term] += getattr(truth, term) <= c[term]["hi"]
     assert all(h >= 18 for h in hits.values()) and b_bounds >= 10, (hits, b_bounds)
+
+
+@pytest.mark.parametrize(("axis", "unit"), [("gx", "rad/s^0.5"), ("ax", "m/s^1.5")])
+def test_a_bound_raised_to_the_white_region_says_its_level_in_the_axis_unit(axis, unit):
+    from allanflow.stats.fit import _white_floor
+
+    rows = session_table(NoiseTerms(N=3e-3), hours=2, rate=10.0, seed=4).with_columns(pl.lit(axis).alias("axis"))
+    notes: list[str] = []
+    raised = _white_floor({"value": 0.0, "lo": 0.0, "hi": 1e-6, "identifiable": False}, rows.sort("tau_s"), notes)
+    assert raised["hi"] > 3e-3 > 1e-6
+    assert len(notes) == 1 and f" {unit}; the bound is raised" in notes[0], notes

@@ -139,6 +139,7 @@ def cmd_record(a) -> None:
             a.label,
             config_edit.new_sensor(a),
             config_edit.session_options(a),
+            check_log=False,  # its lines are still to come
         )
 
     if a.session and not a.sensor:

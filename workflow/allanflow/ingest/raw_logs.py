@@ -24,6 +24,7 @@ from allanflow.domain import AXES, is_accel
 from allanflow.ingest.lines import (
     _SPLIT_ANY,
     DUPLICATE,
+    HEAD_BYTES,
     HOST_STAMP,
     NUMBER,
     TOO_LONG_PREFIX,
@@ -328,12 +329,39 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
         return rosbag.ingest_stream(path, sensor, on_samples, lambda rows: on_rejects(rejects_frame(rows)))
     pieces = read_ahead(read_pieces(path, max_line_bytes=limits["max_line_bytes"]))
     data, line_ends = next(pieces, (b"", None))
+    store = LineStore(data, line_ends=line_ends)
+    layout, first, recognised, meta = _layout(store, sensor, path)
+    assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
+    assembler.feed(store, first, recognised)
+    del store, data
+    for data, line_ends in pieces:
+        assembler.feed(LineStore(data, meta["encoding"], strip_bom=False, line_ends=line_ends), 0, set())
+    return assembler.finish()
+
+
+def check_layout(path: str | Path, sensor: dict) -> None:
+    """Raise the IngestError ingest would raise on the file's layout (a header without the configured
+    columns, no data line, a binary file...), reading only its first MB; a bag is not read."""
+    if sensor.get("format") == "rosbag":
+        return
+    pieces = read_pieces(path, chunk_bytes=HEAD_BYTES)
+    try:
+        data, line_ends = next(pieces, (b"", None))
+    finally:
+        pieces.close()
+    _layout(LineStore(data, line_ends=line_ends), sensor, Path(path))
+
+
+def _layout(store: LineStore, sensor: dict, path: Path) -> tuple[Layout, int, set[int], dict]:
+    """The layout of the file's data lines, read from its first piece: the layout, the index of the first
+    data line, the lines before it that are recognised (header, comments) and the metadata so far."""
+    fmt = sensor["format"]
+    data = store.data
     if not data or (len(data) < 1 << 20 and not data.strip()):
         raise IngestError(f"{path}: file is empty")
     sample = data[:100_000]
     if sample.count(b"\x00") > 0.3 * len(sample):
         raise IngestError(f"{path}: binary file, expected a text log ({fmt}){_wide_text_hint(sample)}")
-    store = LineStore(data, line_ends=line_ends)
     encoding = store.choose_encoding(("utf-8", "gb18030") if fmt == "beedata" else ("utf-8", "latin-1"))
     head = [store.text(i) for i in range(len(store.head(2000)))]
     meta: dict = {"format": fmt, "file": str(path), "encoding": encoding}
@@ -359,12 +387,7 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
         layout, first, recognised, found = _csv_layout(head, sensor, path)
         dialect = f"csv ({sensor['preset']} preset)" if sensor.get("preset") else "csv"
         meta |= {"dialect": dialect, "accel_unit_in": sensor.get("accel_unit", "m/s^2"), "csv": found}
-    assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
-    assembler.feed(store, first, recognised)
-    del store, data
-    for data, line_ends in pieces:
-        assembler.feed(LineStore(data, encoding, strip_bom=False, line_ends=line_ends), 0, set())
-    return assembler.finish()
+    return layout, first, recognised, meta
 
 
 def _wide_text_hint(sample: bytes) -> str:

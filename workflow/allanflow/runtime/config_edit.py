@@ -162,9 +162,11 @@ def add_session(
     label: str | None = None,
     new_sensor: dict | None = None,
     options: dict | None = None,
+    check_log: bool = True,
 ) -> str:
     """Add a session recorded with ``sensor`` to the config, and the sensor when the config has none of
-    that name; the file is changed only when the result validates as the workflow validates it.
+    that name; the file is changed only when the result validates as the workflow validates it, and the
+    log's first lines read as the sensor's format.
 
     Parameters
     ----------
@@ -185,6 +187,8 @@ def add_session(
         config has, every key given must agree with the config's.
     options
         More keys of the session (``rostopic``, ``min_kept_s``).
+    check_log
+        Read the log's first MB as ingest reads it (a log not written yet, empty, is not read).
 
     Returns
     -------
@@ -236,8 +240,29 @@ def add_session(
     # command's business (a config listing sessions recorded elsewhere still takes a new one)
     plain = json.loads(json.dumps(document))  # plain types, as the workflow loads them
     validate(plain | {"sessions": {session: plain["sessions"][session]}}, base_dir)
+    if check_log:
+        _check_log(base_dir, plain["sessions"][session]["raw"], plain["sensors"][sensor])
     _write(config_path, yaml, document)
     return session
+
+
+def _check_log(base_dir: Path, raw: str, sensor: dict) -> None:
+    """The log (``raw``, as the config names it) read as ingest reads its first lines: a header without
+    the columns named, or a file of another format, is refused now rather than as a failed session
+    after the run."""
+    from allanflow.ingest.lines import IngestError
+    from allanflow.ingest.raw_logs import check_layout
+
+    path = base_dir / raw
+    if path.is_file() and path.stat().st_size == 0:  # a log about to be written
+        return
+    try:
+        check_layout(path, sensor)
+    except IngestError as err:
+        message = str(err)
+        if message.startswith(str(path)):
+            message = raw + message[len(str(path)) :]
+        raise ConfigError(f"{message} (the config is unchanged)") from None
 
 
 def _section(document, key: str) -> bool:

@@ -1364,7 +1364,8 @@ def _white_floor(n: dict, rows: pl.DataFrame, notes: list[str]) -> dict:
     level_hi = float(np.median(curve_hi[inside] * np.sqrt(tau[inside])))
     if n["hi"] >= level_hi:
         return n
+    unit = term_units(rows["axis"][0])["N"]
     notes.append(
-        f"N: the curve falls as τ^-1/2 over τ = {region[0]:.3g}-{region[1]:.3g} s at {level:.3g}; the bound is raised to that level's upper confidence limit"
+        f"N: the curve falls as τ^-1/2 over τ = {region[0]:.3g}-{region[1]:.3g} s at {level:.3g} {unit}; the bound is raised to that level's upper confidence limit"
     )
     return {**n, "value": max(n["value"], level), "hi": level_hi}
