@@ -24,7 +24,6 @@ from allanflow.domain import AXES, is_accel
 from allanflow.ingest.lines import (
     _SPLIT_ANY,
     DUPLICATE,
-    HEAD_BYTES,
     HOST_STAMP,
     NUMBER,
     TOO_LONG_PREFIX,
@@ -341,10 +340,11 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
 
 def check_layout(path: str | Path, sensor: dict) -> None:
     """Raise the IngestError ingest would raise on the file's layout (a header without the configured
-    columns, no data line, a binary file...), reading only its first MB; a bag is not read."""
+    columns, no data line, a binary file...), reading only the first piece, from which ingest takes the
+    layout; a bag is not read."""
     if sensor.get("format") == "rosbag":
         return
-    pieces = read_pieces(path, chunk_bytes=HEAD_BYTES)
+    pieces = read_pieces(path)
     try:
         data, line_ends = next(pieces, (b"", None))
     finally:
