@@ -124,6 +124,18 @@ def test_a_log_its_sensor_cannot_read_is_refused_now(project, text, sensor, mess
     assert config.read_bytes() == before
 
 
+def test_a_log_that_cannot_be_read_is_one_line(project, monkeypatch):
+    (project / "raw" / "phone.csv").write_bytes(b"time_s,ax,ay,az\n0,0,0,9.8\n")
+
+    def refused(*_args, **_kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr("allanflow.ingest.lines.os.open", refused)
+    with pytest.raises(ConfigError) as raised:
+        add_session(project / "config.yaml", "raw/phone.csv", "phone", new_sensor=PHONE)
+    assert str(raised.value) == "raw/phone.csv: cannot be read (Permission denied; the config is unchanged)"
+
+
 def test_a_log_its_sensor_reads_is_added(project):
     (project / "raw" / "phone.csv").write_bytes(b"time_s,ax,ay,az\n0,0,0,9.8\n0.01,0,0,9.8\n")
     assert add_session(project / "config.yaml", "raw/phone.csv", "phone", new_sensor=PHONE) == "phone"
