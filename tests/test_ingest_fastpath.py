@@ -188,6 +188,29 @@ def test_stamps_of_other_shapes_than_the_first_lines_are_read_vectorised_too(mon
     assert np.asarray(parsed.cols["host_t"]).tolist() == [36_000.0, 36_000.01, 36_000.02, 36_000.03, 36_000.04]
 
 
+ROW = "0,0,10,0,-3,16384,-1000,1,2,131"
+
+
+@pytest.mark.parametrize("first", ["10:00:00.000 ", "10:00:00.000\t", "10:00:00.000 -> ", "[10:00:00.000] "])
+@pytest.mark.parametrize(
+    "after", [">#", "|#", ";#", "->#", "> #", ",", " ,", "\t,", "\x1c#", "-5", "#", "", "5 ", "\x1c5"]
+)
+def test_what_follows_a_stamp_of_the_first_lines_shape_is_judged_as_one_by_one(first, after):
+    """Bytes after a stamp of the first line's shape that the classifier's HOST_STAMP takes into the
+    separator (another separator after spaces, the delimiter), or strips (\\x1c-\\x1f as str.strip)."""
+    agree(STAMPED_CSV, [first + ROW, "10:00:00.010" + first[12:] + after + ROW[1:], first + ROW], [])
+
+
+@pytest.mark.parametrize("text", ["10:00:00.000 -> ", "10:00:00.000 ->", "10:00:00.000 -> \n10:00:00.010 -> 1"])
+def test_a_piece_of_stamps_without_bodies_is_judged_as_one_by_one(text):
+    agree(STAMPED_CSV, [text], [])
+
+
+def test_a_first_stamp_with_a_run_of_spaces_is_read_as_one_by_one():
+    rows = [f"10:00:00.{i:03d} ->{' ' * 2000}{i},{10 * i},10,{i},-3,16384,-1000,1,2,131" for i in range(50)]
+    agree(STAMPED_CSV, rows, [])
+
+
 def spiked_rows(n: int, spikes: list[tuple[int, int, int]]) -> list[int]:
     """Millisecond stamps every 10 ms from 1000, with runs of ``(where, how many, by)`` bad stamps."""
     stamps = [1000 + 10 * i for i in range(n)]

@@ -809,14 +809,16 @@ def _fields_frame(
             frame = _unstamped_of_day(frame, names[0], store, first, first_role)
         else:
             frame = _unstamped(frame, names[0], stamp, first_role)
-        clean = pl.col("host_t").is_not_null()
+        # an empty first field after the stamp: the classifier's HOST_STAMP may have taken the delimiter
+        # that ends it into the stamp's separator (``10:00:00 ,1,2``), and split the line otherwise
+        clean = pl.col("host_t").is_not_null() & (pl.col("body").str.len_bytes() > 0)
         quantities.append("host_t")
     clean = clean & pl.all_horizontal([pl.col(q).abs() < FLOAT_LIMIT for q in quantities]).fill_null(False)
     clean = clean & pl.col("extra").is_null() & pl.col(names[n_fields - 1]).is_not_null()
     if fast.literal:
         clean = clean & (pl.col(names[0]) == fast.literal).fill_null(False)
     elif 0 not in role_of and not first_role and first_text:  # a line starting with '#' is a comment
-        head = pl.col("body" if stamp else names[0]).str.strip_chars_start()
+        head = pl.col("body" if stamp else names[0]).str.strip_chars_start(ASCII_WHITESPACE)
         clean = clean & ~head.str.starts_with("#").fill_null(False)
     ok = frame.select(clean).to_series().to_numpy().copy()
     # polars sizes its columns on the first line, so extra fields there are dropped: count them by hand
@@ -845,7 +847,10 @@ def _rows_of_other_field_counts(
 # of the line's body (polars' regex engine; a line it does not match goes to the classifier)
 STAMP_OF_DAY = r"[0-9]{2}:[0-9]{2}:[0-9]{2}(?:\.[0-9]{1,6})?"
 STAMP_ISO = r"[0-9]{4}-[0-9]{2}-[0-9]{2}[T ][0-9]{2}:[0-9]{2}:[0-9]{2}(?:\.[0-9]{1,6})?"
-FAST_STAMP = rf"^\[?(?:{STAMP_ISO}|{STAMP_OF_DAY})\]?[ \t]*(?:->|>|\||,|;|\t| )[ \t]*"
+STAMP_SEPARATOR = r"[ \t]*(?:->|>|\||,|;|\t| )[ \t]*"
+FAST_STAMP = rf"^\[?(?:{STAMP_ISO}|{STAMP_OF_DAY})\]?{STAMP_SEPARATOR}"
+# what str.strip() takes off an ASCII text (polars' strip_chars without arguments leaves \x1c-\x1f)
+ASCII_WHITESPACE = " \t\n\r\x0b\x0c\x1c\x1d\x1e\x1f"
 
 
 ASCII_NUMBER = r"^[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?$"  # NUMBER's ASCII part
@@ -857,7 +862,7 @@ def _unstamped(frame: pl.DataFrame, field: str, stamp: str, role: str | None = N
     (``body``), and that text's value as column ``role`` when it is a quantity's."""
     frame = frame.with_columns(pl.col(field).str.extract(FAST_STAMP, 0).alias("stamp"))
     prefix = pl.col("stamp")
-    body = pl.col(field).str.slice(prefix.str.len_chars()).str.strip_chars()
+    body = pl.col(field).str.slice(prefix.str.len_chars()).str.strip_chars(ASCII_WHITESPACE)
     # the stamp's time as a column of its own: each use of an expression evaluates it again
     frame = frame.with_columns(
         prefix.str.extract(rf"^\[?({STAMP_ISO if stamp == 'iso' else STAMP_OF_DAY})", 1).alias("moment")
@@ -883,16 +888,18 @@ def _number(text: pl.Expr) -> pl.Expr:
 
 def _unstamped_of_day(frame: pl.DataFrame, field: str, store: LineStore, first: int, role: str | None) -> pl.DataFrame:
     """:func:`_unstamped` of time-of-day stamps: those of the first line's shape are read from the lines'
-    bytes (:func:`_stamps_shaped_as_the_first`), any other line that starts as a stamp can (a digit or
+    bytes (:func:`_stamps_shaped_as_the_first`), any other line that can start with a stamp (a digit or
     '[') with polars' regular expressions."""
     found = _stamps_shaped_as_the_first(store, first, frame.height)
     if found is None:
         return _unstamped(frame, field, "of day", role)
-    width, seconds, shaped, may_be_stamped = found
-    host_t = pl.when(as_series(shaped)).then(as_series(seconds))
-    frame = frame.with_columns(host_t.alias("host_t"), pl.col(field).str.slice(width).alias("body"))
+    width, seconds, shaped = found
+    body = pl.col(field).str.slice(width).str.strip_chars(ASCII_WHITESPACE)
+    frame = frame.with_columns(pl.when(as_series(shaped)).then(as_series(seconds)).alias("host_t"), body.alias("body"))
     if role is not None:
         frame = frame.with_columns(_number(pl.col("body")).alias(role))
+    first_byte = np.frombuffer(store.data, dtype=np.uint8)[store.line_starts()[first : first + frame.height]]
+    may_be_stamped = (first_byte - np.uint8(48) < 10) | (first_byte == ord("["))
     others = np.flatnonzero(may_be_stamped & ~shaped)
     if others.size:
         at = as_series(others)
@@ -902,59 +909,59 @@ def _unstamped_of_day(frame: pl.DataFrame, field: str, store: LineStore, first: 
     return frame
 
 
-# FAST_STAMP's time-of-day form, its digits in groups (hours, minutes, seconds, fraction)
+# FAST_STAMP's time-of-day form: its digits in groups (hours, minutes, seconds, fraction), then the separator
 OF_DAY_PREFIX = re.compile(
-    rb"\[?([0-9]{2}):([0-9]{2}):([0-9]{2})(?:\.([0-9]{1,6}))?\]?[ \t]*(?:->|>|\||,|;|\t| )[ \t]*"
+    rf"\[?([0-9]{{2}}):([0-9]{{2}}):([0-9]{{2}})(?:\.([0-9]{{1,6}}))?\]?({STAMP_SEPARATOR})".encode()
 )
+MAX_STAMP_BYTES = 64  # a wider stamp and separator (a run of spaces) is left to the regular expressions
 
 
-def _stamps_shaped_as_the_first(
-    store: LineStore, first: int, n: int
-) -> tuple[int, np.ndarray, np.ndarray, np.ndarray] | None:
+def _stamps_shaped_as_the_first(store: LineStore, first: int, n: int) -> tuple[int, np.ndarray, np.ndarray] | None:
     """The time-of-day stamps of the ``n`` lines from ``first`` on that start as the first line does.
 
     A serial monitor writes every stamp alike (``10:00:00.000 -> ``), so most lines hold the first
     line's stamp and separator byte for byte but for the digits. Those are read from the bytes, with no
     text made: a line starts so when each of its first bytes is a digit where the first line's is and
-    the same byte elsewhere, and the byte that follows is neither a space nor a tab (FAST_STAMP would
-    take those into the stamp).
+    the same byte elsewhere, and the byte after them is none that FAST_STAMP would take into the stamp
+    (a space or a tab; after a separator of spaces and tabs only, also the first byte of another
+    separator, or ``-``).
 
     Returns
     -------
     tuple or None
         The stamp's width with its separator (bytes); per line its seconds as :func:`host_seconds` gives
-        them (float64, meaningless where the line does not start so); per line whether it does (bool);
-        per line whether it starts with a digit or '[', as any stamp does. None when the first line does
-        not start with a time-of-day stamp.
+        them (float64, meaningless where the line does not start so); per line whether it does (bool).
+        None when the first line does not start with a time-of-day stamp, or a wider one than
+        MAX_STAMP_BYTES.
     """
     head = store.raw(first)
     match = OF_DAY_PREFIX.match(head)
-    if match is None:
+    if match is None or match.end() > MAX_STAMP_BYTES or len(store.data) <= match.end():
         return None
     width = match.end()
     starts = store.line_starts()[first : first + n]
     shaped = store.line_ends()[first : first + n] - starts > width
-    # each line's first bytes and the one after, in one pass over the data (a shorter line reads the data's start)
-    view = np.frombuffer(store.data, dtype=np.uint8)
-    lines = sliding_window_view(view, width + 1)[np.where(shaped, starts, 0)]
+    # each line's first bytes and the one after, in one pass over the data (a shorter line's are the
+    # data's first, and do not count)
+    heads = sliding_window_view(np.frombuffer(store.data, dtype=np.uint8), width + 1)[np.where(shaped, starts, 0)]
     template = np.frombuffer(head[:width], dtype=np.uint8)
-    is_digit = (template >= 48) & (template <= 57)
-    shaped &= np.all(lines[:, :width][:, ~is_digit] == template[~is_digit], axis=1)
-    shaped &= np.all(lines[:, :width][:, is_digit] - np.uint8(48) < 10, axis=1)  # below '0' wraps round to 208 on
-    shaped &= (lines[:, width] != 32) & (lines[:, width] != 9)
+    digits = np.flatnonzero((template >= 48) & (template <= 57))
+    others = np.flatnonzero((template < 48) | (template > 57))
+    shaped &= np.all(heads[:, others] == template[others], axis=1)
+    shaped &= np.all(heads[:, digits] - np.uint8(48) < 10, axis=1)  # uint8: a byte below '0' wraps round to 208 on
+    following = b" \t" if match.group(5).strip(b" \t") else b" \t->|,;"
+    shaped &= ~np.isin(heads[:, width], np.frombuffer(following, dtype=np.uint8))
 
     def number(group: int) -> np.ndarray:
         value = np.zeros(n, dtype=np.int64)
         for k in range(*match.span(group)):
-            value = value * 10 + (lines[:, k] - np.uint8(48))
+            value = value * 10 + (heads[:, k] - np.uint8(48))
         return value
 
     scale = 10 ** len(match.group(4) or b"")
     fraction = number(4) if match.group(4) else 0
     whole = (number(1) * 3600 + number(2) * 60).astype(np.float64)
-    first_byte = view[starts]
-    may_be_stamped = (first_byte - np.uint8(48) < 10) | (first_byte == ord("["))
-    return width, whole + (number(3) * scale + fraction) / scale, shaped, may_be_stamped
+    return width, whole + (number(3) * scale + fraction) / scale, shaped
 
 
 def _stamp_form(store: LineStore, first: int, layout: Layout) -> tuple[str, Layout, bool] | None:
