@@ -6,9 +6,11 @@ lines, then times `polars.read_csv` of the file (the baseline, in a fresh proces
 polars: only the read is timed) and the ingest stage's own command, ``allanflow ingest`` (text to
 samples.parquet + rejects.csv), in a fresh process, wall time. The command's start-up (the interpreter,
 its imports, the stage's fixed costs) is subtracted: the same command on the file's first 200 lines,
-timed in the same rounds (its median is subtracted from each run). The contenders run interleaved, --repeat times each (a busy spell on the
-shared machine hits them alike); each figure is given as best and median, and the stage's ratio to
-the baseline by median is the figure the README quotes.
+timed in the same rounds (its median is subtracted from each run). The contenders run interleaved,
+--repeat times each (a busy spell on the shared machine hits them alike); each figure is given as best
+and median, and the stage's ratio to the baseline by median is the figure the README quotes. The same
+ratio of CPU seconds (every thread's; polars' read alone, the stage's net of its start-up's) follows
+it: on a shared machine it swings far less than the wall time.
 
 Shapes: ``mpu`` an MPU6050 serial CSV (raw integer counts, 10 columns, format mpu6050-serial);
 ``beedata`` a BeeData export (key/value header block, CRLF, t and three accelerations in g);
@@ -29,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -210,12 +213,12 @@ POLARS = """
 import json, sys, time
 import polars as pl
 path, options = sys.argv[1], json.loads(sys.argv[2])
-start = time.perf_counter()
+start, cpu = time.perf_counter(), time.process_time()
 rows = pl.read_csv(path, comment_prefix="#", **options).height
-elapsed = time.perf_counter() - start
+elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu  # every thread's CPU
 # VmHWM: this process's own peak (ru_maxrss would also count the parent's memory at fork)
 peak_kb = int(next(line for line in open("/proc/self/status") if line.startswith("VmHWM")).split()[1])
-print(json.dumps({"s": elapsed, "rows": rows, "rss_mb": peak_kb / 1024}))
+print(json.dumps({"s": elapsed, "cpu_s": cpu, "rows": rows, "rss_mb": peak_kb / 1024}))
 """
 # the stage's command as its console script runs it
 COMMAND = """
@@ -236,7 +239,8 @@ def polars_run(path: Path, shape: str, sink: list[dict]) -> float:
 
 
 def command_run(path: Path, sensor: dict, tag: str, workflow: Path | None, sink: list[dict]) -> float:
-    """``allanflow ingest`` of the file in a fresh process: its wall seconds (and rows, peak RSS to ``sink``)."""
+    """``allanflow ingest`` of the file in a fresh process: its wall seconds (and rows, CPU seconds and peak
+    RSS to ``sink``)."""
     env = os.environ | ({"PYTHONPATH": str(workflow)} if workflow else {})
     env.pop("ALLANFLOW_WORKER", None)
     settings = json.dumps({"sensor": sensor, "session": "bench"})
@@ -244,7 +248,7 @@ def command_run(path: Path, sensor: dict, tag: str, workflow: Path | None, sink:
     args = ["ingest", "--raw", str(path), "--settings", settings, "--samples", samples, "--rejects", f"{path}.r.csv"]
     started = time.perf_counter()
     done = subprocess.run(
-        ["/usr/bin/time", "-f", "%M", sys.executable, "-c", COMMAND, *args],
+        ["/usr/bin/time", "-f", "%M %U %S", sys.executable, "-c", COMMAND, *args],
         capture_output=True,
         text=True,
         env=env,
@@ -253,29 +257,43 @@ def command_run(path: Path, sensor: dict, tag: str, workflow: Path | None, sink:
     if done.returncode != 0:
         raise SystemExit(f"allanflow ingest of {path} failed: {done.stderr[-2000:]}")
     rows = pl.scan_parquet(samples).select(pl.len()).collect().item()
-    sink.append({"rows": rows, "rss_mb": int(done.stderr.strip().splitlines()[-1]) / 1024})
+    peak_kb, user_s, system_s = done.stderr.strip().splitlines()[-1].split()
+    sink.append({"rows": rows, "rss_mb": int(peak_kb) / 1024, "cpu_s": float(user_s) + float(system_s)})
     return wall
 
 
 def bench_file(path: Path, startup: Path, shape: str, repeat: int, before: Path | None) -> tuple[dict, dict]:
     """The contenders on one file, interleaved: their timings (the commands' with start-up subtracted)
-    and the figures of their last runs."""
+    and the figures of every run."""
     sensor = SENSORS[shape]
     stages = {"ingest stage": ("this", None)}
     if before:
         stages["stage before"] = ("before", before)
-    figures: dict[str, list[dict]] = {name: [] for name in ["polars.read_csv", *stages]}
+    figures: dict[str, list[dict]] = {
+        name: [] for name in ["polars.read_csv", *stages, *(n + " start-up" for n in stages)]
+    }
     contenders = {"polars.read_csv": lambda: polars_run(path, shape, figures["polars.read_csv"])}
     for name, (tag, workflow) in stages.items():
         contenders[name] = lambda g=tag, w=workflow, n=name: command_run(path, sensor, g, w, figures[n])
-        contenders[name + " start-up"] = lambda g=tag, w=workflow: command_run(startup, sensor, g, w, [])
+        contenders[name + " start-up"] = lambda g=tag, w=workflow, n=name: command_run(
+            startup, sensor, g, w, figures[n + " start-up"]
+        )
     timings = interleaved(contenders, repeat)
     net = {"polars.read_csv": timings["polars.read_csv"]}
     for name in stages:
         start_up = timings[name + " start-up"].median
         net[name] = Timing(tuple(r - start_up for r in timings[name].runs))
         net[name + " start-up"] = timings[name + " start-up"]
-    return net, {name: runs[-1] for name, runs in figures.items() if runs}
+    return net, figures
+
+
+def cpu_line(name: str, figures: dict[str, list[dict]]) -> str:
+    """The stage's CPU seconds net of its start-up against polars.read_csv's, by median: far steadier than
+    wall time on a shared machine, where a busy spell stretches the wall but not the work."""
+    median = {key: statistics.median(run["cpu_s"] for run in runs) for key, runs in figures.items()}
+    net = median[name] - median[name + " start-up"]
+    baseline = median["polars.read_csv"]
+    return f"{name}: {net:.2f} CPU s net of start-up against polars.read_csv's {baseline:.2f}: {baseline / net:.2f}x by median"
 
 
 def main() -> None:
@@ -297,14 +315,16 @@ def main() -> None:
             command_run(clean, SENSORS[shape], "this", None, [])  # the page cache warm for all alike
             for label, path in (("clean", clean), ("1 % garbage", dirty)):
                 mb = path.stat().st_size / 1e6
-                timings, last = bench_file(path, startup, shape, args.repeat, before)
+                timings, figures = bench_file(path, startup, shape, args.repeat, before)
+                last = {name: runs[-1] for name, runs in figures.items()}
                 baseline = timings["polars.read_csv"]
                 print(f"{shape} {mb:.0f} MB {label}: {last['ingest stage']['rows']:,} samples")
                 for name, timing in timings.items():
-                    rss = f"  peak RSS {last[name]['rss_mb']:5.0f} MB" if name in last else ""
+                    rss = f"  peak RSS {last[name]['rss_mb']:5.0f} MB" if not name.endswith("start-up") else ""
                     print(f"  {name:28s} {timing.text()}  {mb / timing.median:6.0f} MB/s by median{rss}")
                 for name in [n for n in timings if n != "polars.read_csv" and not n.endswith("start-up")]:
                     print("  " + ratio_line(name, timings[name], baseline, "polars.read_csv"))
+                    print("  " + cpu_line(name, figures))
                     rows.append((shape, f"{mb:.0f} MB", label, name, mb / baseline.median, mb / timings[name].median))
     print("\nshape    size     text          stage                        polars MB/s  stage MB/s  stage/polars")
     for shape, size, label, name, polars_mbs, ours_mbs in rows:
