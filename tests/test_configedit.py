@@ -110,6 +110,11 @@ PHONE = {"format": "csv", "columns": {"t": "time_s", "ax": "ax", "ay": "ay", "az
         ),
         (b"\x1f\x8b\x08\x00broken", PHONE, "raw/phone.csv: broken gzip stream"),
         (b"\x00" * 4096, PHONE, "raw/phone.csv: binary file, expected a text log (csv)"),
+        (
+            b"a/g:\t1\t2\t16384\t4\t5\t6\n" * 3,
+            {"format": "mpu6050-serial"},
+            "raw/phone.csv: no time column in the log and no rate_hz in the sensor config",
+        ),
     ],
 )
 def test_a_log_its_sensor_cannot_read_is_refused_now(project, text, sensor, message):

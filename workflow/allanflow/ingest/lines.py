@@ -809,9 +809,10 @@ def _fields_frame(
             frame = _unstamped_of_day(frame, names[0], store, first, first_role)
         else:
             frame = _unstamped(frame, names[0], stamp, first_role)
-        # an empty first field after the stamp: the classifier's HOST_STAMP may have taken the delimiter
-        # that ends it into the stamp's separator (``10:00:00 ,1,2``), and split the line otherwise
-        clean = pl.col("host_t").is_not_null() & (pl.col("body").str.len_bytes() > 0)
+        # a line whose first field after the stamp is empty or starts as a separator does goes to the
+        # classifier: its HOST_STAMP may take more into the separator (``10:00:00 ,1,2``, ``10:00:00 >#``)
+        body = pl.col("body")
+        clean = pl.col("host_t").is_not_null() & (body.str.len_bytes() > 0) & ~body.str.contains(r"^(?:->|[>|,;])")
         quantities.append("host_t")
     clean = clean & pl.all_horizontal([pl.col(q).abs() < FLOAT_LIMIT for q in quantities]).fill_null(False)
     clean = clean & pl.col("extra").is_null() & pl.col(names[n_fields - 1]).is_not_null()
@@ -909,9 +910,9 @@ def _unstamped_of_day(frame: pl.DataFrame, field: str, store: LineStore, first: 
     return frame
 
 
-# FAST_STAMP's time-of-day form: its digits in groups (hours, minutes, seconds, fraction), then the separator
+# FAST_STAMP's time-of-day form, its digits in groups (hours, minutes, seconds, fraction)
 OF_DAY_PREFIX = re.compile(
-    rf"\[?([0-9]{{2}}):([0-9]{{2}}):([0-9]{{2}})(?:\.([0-9]{{1,6}}))?\]?({STAMP_SEPARATOR})".encode()
+    rf"\[?([0-9]{{2}}):([0-9]{{2}}):([0-9]{{2}})(?:\.([0-9]{{1,6}}))?\]?{STAMP_SEPARATOR}".encode()
 )
 MAX_STAMP_BYTES = 64  # a wider stamp and separator (a run of spaces) is left to the regular expressions
 
@@ -922,9 +923,7 @@ def _stamps_shaped_as_the_first(store: LineStore, first: int, n: int) -> tuple[i
     A serial monitor writes every stamp alike (``10:00:00.000 -> ``), so most lines hold the first
     line's stamp and separator byte for byte but for the digits. Those are read from the bytes, with no
     text made: a line starts so when each of its first bytes is a digit where the first line's is and
-    the same byte elsewhere, and the byte after them is none that FAST_STAMP would take into the stamp
-    (a space or a tab; after a separator of spaces and tabs only, also the first byte of another
-    separator, or ``-``).
+    the same byte elsewhere, and is longer than them (whitespace after them is the caller's to strip).
 
     Returns
     -------
@@ -936,21 +935,19 @@ def _stamps_shaped_as_the_first(store: LineStore, first: int, n: int) -> tuple[i
     """
     head = store.raw(first)
     match = OF_DAY_PREFIX.match(head)
-    if match is None or match.end() > MAX_STAMP_BYTES or len(store.data) <= match.end():
+    if match is None or match.end() > MAX_STAMP_BYTES:
         return None
     width = match.end()
     starts = store.line_starts()[first : first + n]
     shaped = store.line_ends()[first : first + n] - starts > width
-    # each line's first bytes and the one after, in one pass over the data (a shorter line's are the
-    # data's first, and do not count)
-    heads = sliding_window_view(np.frombuffer(store.data, dtype=np.uint8), width + 1)[np.where(shaped, starts, 0)]
+    # each line's first bytes, in one pass over the data (a line no longer reads the data's first, and
+    # does not count)
+    heads = sliding_window_view(np.frombuffer(store.data, dtype=np.uint8), width)[np.where(shaped, starts, 0)]
     template = np.frombuffer(head[:width], dtype=np.uint8)
     digits = np.flatnonzero((template >= 48) & (template <= 57))
     others = np.flatnonzero((template < 48) | (template > 57))
     shaped &= np.all(heads[:, others] == template[others], axis=1)
     shaped &= np.all(heads[:, digits] - np.uint8(48) < 10, axis=1)  # uint8: a byte below '0' wraps round to 208 on
-    following = b" \t" if match.group(5).strip(b" \t") else b" \t->|,;"
-    shaped &= ~np.isin(heads[:, width], np.frombuffer(following, dtype=np.uint8))
 
     def number(group: int) -> np.ndarray:
         value = np.zeros(n, dtype=np.int64)

@@ -387,7 +387,15 @@ def _layout(store: LineStore, sensor: dict, path: Path) -> tuple[Layout, int, se
         layout, first, recognised, found = _csv_layout(head, sensor, path)
         dialect = f"csv ({sensor['preset']} preset)" if sensor.get("preset") else "csv"
         meta |= {"dialect": dialect, "accel_unit_in": sensor.get("accel_unit", "m/s^2"), "csv": found}
+    if _time_unit_s(layout) is None and not (sensor.get("rate_hz") or meta.get("rate_hz_header")):
+        raise IngestError(f"{path}: no time column in the log and no rate_hz in the sensor config")
     return layout, first, recognised, meta
+
+
+def _time_unit_s(layout: Layout) -> float | None:
+    """The unit (s) of the stamps the time base is given: the device's time column's, or the host's
+    seconds where the device sends no clock; None when the log has neither."""
+    return 1.0 if layout.host_time and "t" not in layout.quantities else layout.time_unit_s
 
 
 def _wide_text_hint(sample: bytes) -> str:
@@ -428,9 +436,7 @@ class _Assembler:
         self.rate_hz = sensor.get("rate_hz") or meta.get("rate_hz_header")
         self.host_time = MidnightUnwrap() if layout.host_time and "t" not in layout.quantities else None
         self.bursts = BurstRetimer()  # host stamps shared by a USB burst of lines: each line keeps its sample
-        self.clock = TimeBase(1.0 if self.host_time else layout.time_unit_s, self.rate_hz)
-        if self.clock.time_unit_s is None and not self.rate_hz:
-            raise IngestError(f"{path}: no time column in the log and no rate_hz in the sensor config")
+        self.clock = TimeBase(_time_unit_s(layout), self.rate_hz)
         self.accel_factor: float | None = None if meta.get("accel_unit_in") is None else 1.0
         self.lines_before = 0
         self.last_line = 0  # the last data line so far (1-based, in the file)
