@@ -106,7 +106,7 @@ PHONE = {"format": "csv", "columns": {"t": "time_s", "ax": "ax", "ay": "ay", "az
         (
             b"time_s,ax,ay,az\n0,0,0,9.8\n0.01,0,0,9.8\n",
             PHONE | {"columns": PHONE["columns"] | {"t": "time"}},
-            "raw/phone.csv:1: header lacks column(s) time named in columns: (the config is unchanged)",
+            "raw/phone.csv:1: header lacks column(s) time named in the sensor's columns (it has time_s, ax, ay, az); the config is unchanged",
         ),
         (b"\x1f\x8b\x08\x00broken", PHONE, "raw/phone.csv: broken gzip stream"),
         (b"\x00" * 4096, PHONE, "raw/phone.csv: binary file, expected a text log (csv)"),

@@ -71,7 +71,11 @@ def _mapping(names: list[str], sensor: dict, path: Path, line_no: int) -> tuple[
         unit = SENSOR_LOGGER_TIME_UNIT_S
     missing = [col for col in mapping.values() if col not in names]
     if missing:
-        raise IngestError(f"{path}:{line_no}: header lacks column(s) {', '.join(missing)} named in columns:")
+        shown = ", ".join(names[:12]) + (", ..." if len(names) > 12 else "")
+        raise IngestError(
+            f"{path}:{line_no}: header lacks column(s) {', '.join(missing)} named in the sensor's columns "
+            f"(it has {shown})"
+        )
     twice = sorted({col for col in mapping.values() if names.count(col) > 1})
     if twice:
         raise IngestError(

@@ -262,7 +262,7 @@ def _check_log(base_dir: Path, raw: str, sensor: dict) -> None:
         message = str(err)
         if message.startswith(str(path)):
             message = raw + message[len(str(path)) :]
-        raise ConfigError(f"{message} (the config is unchanged)") from None
+        raise ConfigError(f"{message}; the config is unchanged") from None
     except OSError as err:
         raise ConfigError(f"{raw}: cannot be read ({err.strerror}; the config is unchanged)") from None
 
