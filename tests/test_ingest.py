@@ -396,6 +396,7 @@ def test_stage_streams_row_groups_with_the_metadata(tmp_path, monkeypatch):
     path = write(tmp_path, "s.log", "\n".join([HEADER, *rows]) + "\n")
     whole = ingest(path, MPU)
     monkeypatch.setattr("allanflow.ingest.lines.CHUNK_BYTES", 1000)
+    monkeypatch.setattr("allanflow.files.MIN_GROUP_ROWS", 10)
     meta = run(str(path), {"sensor": MPU, "session": "s"}, str(tmp_path / "s.parquet"), str(tmp_path / "r.csv"))
     table, stored = read_table(tmp_path / "s.parquet")
     assert pq.ParquetFile(tmp_path / "s.parquet").num_row_groups > 10
@@ -406,6 +407,27 @@ def test_stage_streams_row_groups_with_the_metadata(tmp_path, monkeypatch):
         '125,"1 fields, expected 10",FIFO overflow!',
     ]
     assert not list(tmp_path.glob("*.partial"))
+
+
+@pytest.mark.parametrize("chunk_bytes", [1000, None])
+def test_a_failed_parquet_write_leaves_no_partial_file(tmp_path, monkeypatch, chunk_bytes):
+    """A full disk under the writer: the stage fails loud, and neither output is left half written (a log
+    smaller than a row group is only encoded when the stage closes its writer)."""
+    import pyarrow.parquet as pq
+    from allanflow.ingest.raw_logs import run
+
+    path = write(tmp_path, "s.log", "\n".join([HEADER, *mpu_rows(400)]) + "\n")
+    if chunk_bytes:
+        monkeypatch.setattr("allanflow.ingest.lines.CHUNK_BYTES", chunk_bytes)
+        monkeypatch.setattr("allanflow.files.MIN_GROUP_ROWS", 100)
+
+    def full_disk(self, table, row_group_size=None):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(pq.ParquetWriter, "write_table", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        run(str(path), {"sensor": MPU, "session": "s"}, str(tmp_path / "s.parquet"), str(tmp_path / "r.csv"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.log"]
 
 
 @pytest.mark.parametrize("dictionary_rows", [10, 10_000])

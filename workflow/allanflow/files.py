@@ -21,13 +21,14 @@ from allanflow.contracts import read_json, write_json  # noqa: F401 - the stages
 
 META_KEY = b"allanflow"
 ROW_GROUP_ROWS = 1_000_000
+MIN_GROUP_ROWS = ROW_GROUP_ROWS // 2  # a table's frames are gathered into row groups of at least this
 GROUPS_PER_READ = 8  # row groups decoded together when a column is read into one array
 BATCH_ROWS = 4 * ROW_GROUP_ROWS  # rows per frame of ColumnTable.batches (a schema check holds one)
 PARQUET_OPTIONS = {"compression": "zstd", "compression_level": 1}  # as small as level 3 here, faster
 
 
 def write_table(path: str | Path, table: pl.DataFrame, meta: dict) -> None:
-    """Write a Parquet table with ``meta`` embedded as JSON metadata (zstd, row groups of 1M rows)."""
+    """Write a Parquet table with ``meta`` embedded as JSON metadata (zstd, row groups of at most 1M rows)."""
     writer = TableWriter(path)
     writer.write(table)
     writer.close(meta)
@@ -50,17 +51,20 @@ def _meta_of(footer: pq.FileMetaData) -> dict:
 
 
 class TableWriter:
-    """A Parquet table written frame by frame (row groups of at most 1M rows), so a table larger than
-    memory can be produced; the metadata is added at :meth:`close`, and the file only appears then
-    (written next to it and renamed), so a crash never leaves a half table under the final name.
+    """A Parquet table written frame by frame, so a table larger than memory can be produced; the
+    metadata is added at :meth:`close`, and the file only appears then (written next to it and renamed),
+    so a crash never leaves a half table under the final name, and a failed write leaves no file at all.
 
-    Each frame is encoded on a background thread (pyarrow releases the GIL) while the caller prepares
-    the next one; at most one frame waits, so memory stays at two frames.
+    Frames are gathered into row groups of MIN_GROUP_ROWS to ROW_GROUP_ROWS rows (the last may be
+    shorter), so the row groups do not shrink with the frames the writer is fed (ingest hands
+    over each piece of the file as it is read): each holds a dictionary per column, and small ones make
+    a larger file. Each group is encoded on a background thread (pyarrow releases the GIL) while the
+    caller prepares the next; at most one group waits, so memory stays at two groups.
     """
 
     def __init__(self, path: str | Path, options=None) -> None:
-        """``options``: a function of the first frame (an Arrow table) giving writer options that differ
-        from PARQUET_OPTIONS (a column's encoding), for a writer that knows its columns."""
+        """``options``: a function of the first row group (an Arrow table) giving writer options that
+        differ from PARQUET_OPTIONS (a column's encoding), for a writer that knows its columns."""
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         self.options = options
@@ -68,25 +72,40 @@ class TableWriter:
         self.schema = None
         self.pool = ThreadPoolExecutor(max_workers=1)
         self.pending: Future | None = None
+        self.gathered: list[pl.DataFrame] = []
 
     def write(self, frame: pl.DataFrame) -> None:
-        arrow = _as_arrow(frame)
+        self.gathered.append(frame)
+        if sum(f.height for f in self.gathered) >= MIN_GROUP_ROWS:
+            self._failing_aborts(self._write_gathered)
+
+    def _write_gathered(self) -> None:
+        tables = [_as_arrow(frame) for frame in self.gathered]
+        self.gathered = []
+        if self.schema is None:
+            self.schema = tables[0].schema
+        # a cast only where needed: it imports pyarrow.compute
+        tables = [t if t.schema.equals(self.schema) else t.cast(self.schema) for t in tables]
+        arrow = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
         if self.writer is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.schema = arrow.schema
             options = PARQUET_OPTIONS | (self.options(arrow) if self.options else {})
             self.writer = pq.ParquetWriter(str(self.partial), self.schema, **options)
         self._wait()
-        if not arrow.schema.equals(self.schema):  # a cast only where needed: it imports pyarrow.compute
-            arrow = arrow.cast(self.schema)
-        self.pending = self.pool.submit(self.writer.write_table, arrow, ROW_GROUP_ROWS)
+        groups = max(-(-arrow.num_rows // ROW_GROUP_ROWS), 1)  # of equal size: none under MIN_GROUP_ROWS
+        self.pending = self.pool.submit(self.writer.write_table, arrow, max(-(-arrow.num_rows // groups), 1))
 
     def _wait(self) -> None:
         if self.pending is not None:
-            self.pending.result()
-            self.pending = None
+            pending, self.pending = self.pending, None
+            pending.result()
 
     def close(self, meta: dict) -> None:
+        self._failing_aborts(self._close, meta)
+
+    def _close(self, meta: dict) -> None:
+        if self.gathered:
+            self._write_gathered()
         if self.writer is None:
             raise ValueError(f"{self.path}: no rows were written")
         self._wait()
@@ -96,11 +115,24 @@ class TableWriter:
         self.writer.close()
         self.partial.replace(self.path)
 
+    def _failing_aborts(self, step, *args) -> None:
+        """``step``, after which a failure (a full disk, a cast) leaves no partial file behind."""
+        try:
+            step(*args)
+        except BaseException:
+            self.abort()
+            raise
+
     def abort(self) -> None:
+        """Drop the table: nothing is left of it on disk (it may be called again)."""
+        self.gathered, self.pending = [], None
         self.pool.shutdown(cancel_futures=True)
-        if self.writer is not None:
-            self.writer.close()
-        self.partial.unlink(missing_ok=True)
+        writer, self.writer = self.writer, None
+        try:
+            if writer is not None:
+                writer.close()
+        finally:
+            self.partial.unlink(missing_ok=True)
 
 
 def _as_arrow(frame: pl.DataFrame) -> pa.Table:

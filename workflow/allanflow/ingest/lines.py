@@ -36,8 +36,8 @@ HEAD_BYTES = 1 << 20
 TAIL_LINES = 100  # lines near the end of a chunk found by searching back
 
 
-CHUNK_BYTES = 32 << 20  # bytes of text per chunk: enough for polars to use both cores, and small enough
-# that the Parquet write of the last chunk, which nothing overlaps, stays short (64 MB: 0.2-0.4 s longer)
+CHUNK_BYTES = 8 << 20  # bytes of text per chunk: enough for polars to use both cores, and small enough
+# for the buffers of one chunk to be reused for the next (glibc maps a block above 32 MB afresh each time)
 CHUNK_LINES = 1 << 20  # lines per chunk at most: a chunk's per-line bookkeeping stays bounded
 READ_BYTES = 1 << 20  # bytes read at a time (at most the line limit, so a long line is seen growing)
 MAX_LINE_BYTES = 1 << 20  # default of limits.max_line_bytes: a longer line is rejected unread
@@ -803,25 +803,24 @@ def _fields_frame(
     if fast.time_origin and "t" in frame.columns:
         frame = frame.with_columns((pl.col("t") - fast.time_origin).cast(pl.Float64))
     quantities = [q for q in fast.quantities if q != "host_t"]
-    clean = pl.lit(True)
+    stamped = None
+    if stamp == "of day":
+        frame, stamped = _unstamped_of_day(frame, names[0], store, first, first_role, fast.delimiter)
+    elif stamp:
+        frame = _unstamped(frame, names[0], stamp, first_role)
+        stamped = _bodies_of_clean_lines(frame)
     if stamp:
-        if stamp == "of day":
-            frame = _unstamped_of_day(frame, names[0], store, first, first_role)
-        else:
-            frame = _unstamped(frame, names[0], stamp, first_role)
-        # a line whose first field after the stamp is empty or starts as a separator does goes to the
-        # classifier: its HOST_STAMP may take more into the separator (``10:00:00 ,1,2``, ``10:00:00 >#``)
-        body = pl.col("body")
-        clean = pl.col("host_t").is_not_null() & (body.str.len_bytes() > 0) & ~body.str.contains(r"^(?:->|[>|,;])")
         quantities.append("host_t")
-    clean = clean & pl.all_horizontal([pl.col(q).abs() < FLOAT_LIMIT for q in quantities]).fill_null(False)
+    clean = pl.all_horizontal([pl.col(q).abs() < FLOAT_LIMIT for q in quantities]).fill_null(False)
     clean = clean & pl.col("extra").is_null() & pl.col(names[n_fields - 1]).is_not_null()
     if fast.literal:
         clean = clean & (pl.col(names[0]) == fast.literal).fill_null(False)
-    elif 0 not in role_of and not first_role and first_text:  # a line starting with '#' is a comment
-        head = pl.col("body" if stamp else names[0]).str.strip_chars_start(ASCII_WHITESPACE)
+    elif not stamp and 0 not in role_of and first_text:  # a line starting with '#' is a comment
+        head = pl.col(names[0]).str.strip_chars_start(ASCII_WHITESPACE)
         clean = clean & ~head.str.starts_with("#").fill_null(False)
     ok = frame.select(clean).to_series().to_numpy().copy()
+    if stamped is not None:
+        ok &= stamped
     # polars sizes its columns on the first line, so extra fields there are dropped: count them by hand
     ok[0] &= store.raw(first).count(fast.delimiter.encode()) == n_fields - 1
     ok &= ~_rows_of_other_field_counts(store, first, ok, ord(fast.delimiter), n_fields - 1)
@@ -887,27 +886,50 @@ def _number(text: pl.Expr) -> pl.Expr:
     return pl.when(text.str.contains(ASCII_NUMBER)).then(text.cast(pl.Float64, strict=False))
 
 
-def _unstamped_of_day(frame: pl.DataFrame, field: str, store: LineStore, first: int, role: str | None) -> pl.DataFrame:
-    """:func:`_unstamped` of time-of-day stamps: those of the first line's shape are read from the lines'
-    bytes (:func:`_stamps_shaped_as_the_first`), any other line that can start with a stamp (a digit or
-    '[') with polars' regular expressions."""
+def _unstamped_of_day(
+    frame: pl.DataFrame, field: str, store: LineStore, first: int, role: str | None, delimiter: str
+) -> tuple[pl.DataFrame, np.ndarray]:
+    """:func:`_unstamped` of time-of-day stamps, and per row whether the line can be clean as
+    :func:`_bodies_of_clean_lines` judges it. Stamps of the first line's shape are read from the lines'
+    bytes (:func:`_stamps_shaped_as_the_first`) and their bodies judged by their first bytes; any other
+    line that can start with a stamp (a digit or '[') goes through polars' regular expressions."""
     found = _stamps_shaped_as_the_first(store, first, frame.height)
     if found is None:
-        return _unstamped(frame, field, "of day", role)
+        frame = _unstamped(frame, field, "of day", role)
+        return frame, _bodies_of_clean_lines(frame)
     width, seconds, shaped = found
-    body = pl.col(field).str.slice(width).str.strip_chars(ASCII_WHITESPACE)
-    frame = frame.with_columns(pl.when(as_series(shaped)).then(as_series(seconds)).alias("host_t"), body.alias("body"))
-    if role is not None:
-        frame = frame.with_columns(_number(pl.col("body")).alias(role))
-    first_byte = np.frombuffer(store.data, dtype=np.uint8)[store.line_starts()[first : first + frame.height]]
-    may_be_stamped = (first_byte - np.uint8(48) < 10) | (first_byte == ord("["))
-    others = np.flatnonzero(may_be_stamped & ~shaped)
+    frame = frame.with_columns(pl.when(as_series(shaped)).then(as_series(seconds)).alias("host_t"))
+    if role is not None:  # a value with whitespace round it is left to the classifier
+        frame = frame.with_columns(_number(pl.col(field).str.slice(width)).alias(role))
+    view = np.frombuffer(store.data, dtype=np.uint8)
+    starts = store.line_starts()[first : first + frame.height]
+    # the offset of the body, the text after the stamp: within the line, which is longer than its stamp
+    body = np.where(shaped, starts + width, 0)
+    spaced = shaped & np.isin(view[body], np.frombuffer(ASCII_WHITESPACE.encode(), dtype=np.uint8))
+    # (a '-' that is the data's last byte is compared with itself, and is no "->")
+    arrow = (view[body] == ord("-")) & (view[np.minimum(body + 1, view.size - 1)] == ord(">"))
+    # _bodies_of_clean_lines' rule, on the body's first bytes (an empty field ends at the delimiter)
+    refused = np.frombuffer((">|,;#" + delimiter).encode(), dtype=np.uint8)
+    clean = shaped & ~spaced & ~np.isin(view[body], refused) & ~arrow
+    may_be_stamped = (view[starts] - np.uint8(48) < 10) | (view[starts] == ord("["))
+    others = np.flatnonzero((may_be_stamped & ~shaped) | spaced)  # more whitespace: the expressions strip it
     if others.size:
         at = as_series(others)
         read = _unstamped(frame.select(pl.col(field).gather(at)), field, "of day", role)
-        columns = ["host_t", "body"] + ([role] if role else [])
+        columns = ["host_t"] + ([role] if role else [])
         frame = frame.with_columns(frame[c].scatter(at, read[c]) for c in columns)
-    return frame
+        clean[others] = _bodies_of_clean_lines(read)
+    return frame, clean
+
+
+def _bodies_of_clean_lines(frame: pl.DataFrame) -> np.ndarray:
+    """Per row of :func:`_unstamped`'s frame, whether the line can be clean: it has a stamp, and the body
+    after it is not empty and starts neither as a comment ('#') nor as a separator does. A line whose
+    body starts so goes to the classifier: its HOST_STAMP may take more into the separator
+    (``10:00:00 ,1,2``, ``10:00:00 >#``). :func:`_unstamped_of_day` holds the same rule on bytes."""
+    body = pl.col("body")
+    clean = pl.col("host_t").is_not_null() & (body.str.len_bytes() > 0) & ~body.str.contains(r"^(?:->|[>|,;#])")
+    return frame.select(clean.fill_null(False)).to_series().to_numpy()
 
 
 # FAST_STAMP's time-of-day form, its digits in groups (hours, minutes, seconds, fraction)
@@ -923,7 +945,7 @@ def _stamps_shaped_as_the_first(store: LineStore, first: int, n: int) -> tuple[i
     A serial monitor writes every stamp alike (``10:00:00.000 -> ``), so most lines hold the first
     line's stamp and separator byte for byte but for the digits. Those are read from the bytes, with no
     text made: a line starts so when each of its first bytes is a digit where the first line's is and
-    the same byte elsewhere, and is longer than them (whitespace after them is the caller's to strip).
+    the same byte elsewhere, and is longer than them (what follows them is the caller's to judge).
 
     Returns
     -------

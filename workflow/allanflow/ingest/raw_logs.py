@@ -652,10 +652,10 @@ UNIQUE_COLUMNS = {"t": "BYTE_STREAM_SPLIT", "line": "DELTA_BINARY_PACKED"}  # ne
 
 
 def sample_encodings(first) -> dict:
-    """Writer options of samples.parquet, from its first frame (an Arrow table): ``t`` and ``line`` never
-    repeat a value, so where their row groups overflow the dictionary page they skip the dictionary
-    attempt, in the encodings made for such columns (byte-stream split for the times, delta for the
-    line numbers); smaller records keep the default dictionary, and so their files' bytes."""
+    """Writer options of samples.parquet, from its first row group (an Arrow table): ``t`` and ``line``
+    never repeat a value, so where their row groups overflow the dictionary page they skip the
+    dictionary attempt, in the encodings made for such columns (byte-stream split for the times, delta
+    for the line numbers); smaller records keep the default dictionary, and so their files' bytes."""
     if first.num_rows <= DICTIONARY_ROWS:
         return {}
     unique = {name: encoding for name, encoding in UNIQUE_COLUMNS.items() if name in first.column_names}
@@ -671,17 +671,16 @@ def run(raw: str, settings: dict, samples_out: str, rejects_out: str) -> dict:
     rejects = CsvWriter(rejects_out, REJECT_SCHEMA)
     try:
         meta = ingest_stream(raw, settings["sensor"], samples.write, rejects.write, settings.get("limits"))
+        meta = {**meta, "status": "pass", "session": settings["session"]}
+        samples.close(meta)
+        rejects.close()
     except IngestError as err:
         samples.abort()
         rejects.close()  # the lines rejected before the file was judged unreadable stay accounted for
         meta = IngestFailure.failed(settings["session"], raw, str(err)).validated_json()
         write_table(samples_out, empty_samples(), meta)
-        return meta
     except BaseException:
         samples.abort()
         rejects.abort()
         raise
-    meta = {**meta, "status": "pass", "session": settings["session"]}
-    samples.close(meta)
-    rejects.close()
     return meta

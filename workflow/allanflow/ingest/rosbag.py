@@ -39,7 +39,7 @@ from allanflow.ingest.imu_messages import (
 )
 
 BATCH_MESSAGES = 1 << 16  # messages decoded together
-FRAME_ROWS = 1 << 20  # samples handed on together (one Parquet row group)
+FRAME_ROWS = 1 << 20  # samples handed on together
 NO_DATA = -1.0  # covariance[0] == -1: "no estimate of this quantity" (sensor_msgs/Imu)
 _NEVER = np.iinfo(np.int64).min
 ACCEL_NO_DATA, GYRO_NO_DATA, ACCEL_NAN, GYRO_NAN, ZERO, FAR, BACKWARDS, REPEATED = range(3, 11)  # after MALFORMED, LOST
