@@ -241,6 +241,14 @@ def test_any_finite_input_gives_a_table_or_a_one_line_value_error(y, rate_hz, ta
     assert np.all(np.isfinite(result["tau_s"].to_numpy()))
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("kind", ["overlapping", "total", "time_total"])
+def test_a_tau_beyond_the_float_range_is_a_one_line_error_without_a_numpy_warning(kind):
+    with pytest.raises(ValueError) as err:
+        allan_deviation(np.random.default_rng(0).normal(size=200), 1e-308, taus=[1, 2, 4, 8], kind=kind)
+    assert "\n" not in str(err.value)
+
+
 @pytest.mark.parametrize(
     ("y", "kwargs", "message"),
     [

@@ -380,9 +380,9 @@ def _allan_rows(x, exponent: int, ms: np.ndarray, kind: str, tau0: float, confid
     if ms.size == 0:
         return empty_result()
     sums, counts = _sums_and_counts(x, ms, kind)
-    with np.errstate(over="ignore"):
+    with np.errstate(over="ignore"):  # an overflow is _check_finite's to report, in one line
         dev = np.ldexp(np.sqrt(_variance(sums, counts, ms, 1.0, kind)), exponent)
-    tau_s = ms * tau0
+        tau_s = ms * tau0
     _check_finite(dev, tau_s)
     estimator = KINDS[kind]
     d_max = 3 if estimator.d == 3 else 2
@@ -530,11 +530,11 @@ def total_rows(x: np.ndarray, exponent: int, ms: np.ndarray, kind: str, tau0: fl
         else:
             sums = allan_kernels.reflected_total_sums(xb, m_b)
             var[rows] = sums / (2.0 * ms[rows].astype(np.float64) ** 2 * counts[rows])
-    with np.errstate(over="ignore"):
+    with np.errstate(over="ignore"):  # an overflow is _check_finite's to report, in one line
         dev = np.ldexp(np.sqrt(var), exponent)
         if kind == "time_total":
             dev = dev * ms * tau0 / math.sqrt(3.0)
-    tau_s = ms * tau0
+        tau_s = ms * tau0
     _check_finite(dev, tau_s)
     edfs = np.array(
         [_total_edf(kind, int(a), int(m // b), int(nb)) for a, m, b, nb in zip(alphas, ms, strides, n_used)]
