@@ -905,12 +905,13 @@ def _unstamped_of_day(
     starts = store.line_starts()[first : first + frame.height]
     # the offset of the body, the text after the stamp: within the line, which is longer than its stamp
     body = np.where(shaped, starts + width, 0)
-    spaced = shaped & np.isin(view[body], np.frombuffer(ASCII_WHITESPACE.encode(), dtype=np.uint8))
+    lead = view[body]
+    spaced = shaped & np.isin(lead, np.frombuffer(ASCII_WHITESPACE.encode(), dtype=np.uint8))
     # (a '-' that is the data's last byte is compared with itself, and is no "->")
-    arrow = (view[body] == ord("-")) & (view[np.minimum(body + 1, view.size - 1)] == ord(">"))
+    arrow = (lead == ord("-")) & (view[np.minimum(body + 1, view.size - 1)] == ord(">"))
     # _bodies_of_clean_lines' rule, on the body's first bytes (an empty field ends at the delimiter)
     refused = np.frombuffer((">|,;#" + delimiter).encode(), dtype=np.uint8)
-    clean = shaped & ~spaced & ~np.isin(view[body], refused) & ~arrow
+    clean = shaped & ~spaced & ~np.isin(lead, refused) & ~arrow
     may_be_stamped = (view[starts] - np.uint8(48) < 10) | (view[starts] == ord("["))
     others = np.flatnonzero((may_be_stamped & ~shaped) | spaced)  # more whitespace: the expressions strip it
     if others.size:
