@@ -542,6 +542,37 @@ def test_an_over_long_line_is_a_reject_and_a_warning(tmp_path):
     assert any("limits.max_line_bytes" in w for w in result.meta["warnings"])
 
 
+def _cut_gzip(text: bytes, keep: float) -> bytes:
+    """A gzip of ``text`` cut short after the share ``keep`` of its bytes, as a capture stopped mid-write
+    leaves it."""
+    packed = gzip.compress(text, mtime=0)
+    return packed[: int(len(packed) * keep)]
+
+
+@pytest.mark.parametrize("keep", [0.3, 0.77, 0.999])
+def test_a_truncated_gzip_keeps_the_lines_before_its_break_and_says_so(tmp_path, keep):
+    session = simulate_session(PROFILES["mpu6050"], 600, 5.0, seed=1)
+    write_mpu6050_log(tmp_path / "m.log", session, seed=1, faults=False)
+    text = (tmp_path / "m.log").read_bytes()
+    (tmp_path / "cut.log.gz").write_bytes(_cut_gzip(text, keep))
+    (tmp_path / "whole.log").write_bytes(text)
+    result, whole = ingest(tmp_path / "cut.log.gz", MPU), ingest(tmp_path / "whole.log", MPU)
+    n = result.samples.height
+    assert 0 < n < whole.samples.height
+    # every sample read is the whole log's, and the line the stream broke off in is the last reject
+    assert result.samples.equals(whole.samples.head(n))
+    line, reason, _ = result.rejects[-1]
+    assert reason.startswith("the gzip stream breaks off here") and line == result.meta["n_lines"]
+    assert [w for w in result.meta["warnings"] if f"breaks off at line {line:,}" in w]
+    assert accounted(result)
+
+
+def test_a_gzip_broken_before_any_text_is_a_broken_file(tmp_path):
+    (tmp_path / "cut.log.gz").write_bytes(_cut_gzip(b"sample,time_ms\n" * 1000, 0.5)[:12])
+    with pytest.raises(IngestError, match="broken gzip stream"):
+        ingest(tmp_path / "cut.log.gz", MPU)
+
+
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     data=st.lists(st.sampled_from([b"12,3", b"x", b"\n", b"\r", b"\r\n", b"\x00", b",,"]), max_size=300).map(b"".join),

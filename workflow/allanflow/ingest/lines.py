@@ -46,6 +46,10 @@ GZIP_MAGIC = b"\x1f\x8b"
 # bytes cannot be part of a text line, so the marker never meets real data).
 TOO_LONG = b"\x00too-long\x00"
 TOO_LONG_PREFIX = "line too long"  # the start of such a line's reject reason
+# A gzip stream that breaks off without its end marker (a capture stopped mid-write) ends the text there:
+# the line it broke off in, whole or not, is replaced by this marker and its first bytes (perhaps none).
+TRUNCATED = b"\x00truncated\x00"
+TRUNCATED_PREFIX = "the gzip stream breaks off here"  # the start of that line's reject reason
 HEAD_TEXT = 4 * MAX_REJECT_TEXT  # bytes of an over-long line kept for its reject's text
 
 
@@ -67,14 +71,56 @@ def open_raw(path: str | Path):
     handle = os.fdopen(fd, "rb")
     compressed = handle.read(2) == GZIP_MAGIC
     handle.seek(0)
-    stream = handle
-    if compressed:
-        stream = gzip.GzipFile(fileobj=handle, mode="rb")
-        stream.myfileobj = handle  # closed with the gzip stream
-    head = _read(stream, 4, path)
+    stream = _Gunzipped(handle) if compressed else handle
+    head = _read(stream, 4, path, started=False)
     stream.seek(0)
     codec = wide_text_codec(head)
     return _Utf8Stream(stream, codec) if codec else stream
+
+
+class _Gunzipped:
+    """The text of a gzip file, read as a file: a read that meets the end of a stream broken off (no end
+    marker) returns the text decompressed before it, which GzipFile.read would drop with its EOFError,
+    and the next read raises that EOFError. Closing it closes the file."""
+
+    def __init__(self, handle) -> None:
+        self.handle = handle
+        self.stream = gzip.GzipFile(fileobj=handle, mode="rb")
+        self.broken: EOFError | None = None
+
+    def read(self, size: int) -> bytes:
+        if self.broken is not None:
+            raise self.broken
+        parts, got = [], 0
+        while got < size:
+            try:
+                part = self.stream.read1(size - got)
+            except EOFError as err:
+                if not parts:
+                    raise
+                self.broken = err
+                break
+            if not part:
+                break
+            parts.append(part)
+            got += len(part)
+        return b"".join(parts)
+
+    def seek(self, offset: int) -> None:
+        self.stream.seek(offset)
+        self.broken = None
+
+    def close(self) -> None:
+        try:
+            self.stream.close()
+        finally:
+            self.handle.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 # byte-order marks of the wide Unicode encodings (Windows tools write UTF-16 LE with one), longest first
@@ -129,7 +175,8 @@ def read_pieces(
 
     A piece ends after an LF, or after a CR that is not followed by LF, so a CRLF pair is never split.
     A line longer than ``max_line_bytes`` is never held: it becomes a TOO_LONG marker line with its
-    length and first bytes (:func:`too_long_reason` reads it back).
+    length and first bytes (:func:`marker_reason` reads it back). A gzip stream that breaks off after
+    some text ends there: its unfinished last line becomes a TRUNCATED marker line.
     """
     path, chunk_bytes, limit = (
         Path(path),
@@ -144,7 +191,9 @@ def read_pieces(
     lf_offsets: list[np.ndarray] = []  # of the LF in pending (never in its unfinished line: an LF ends one)
     long_line: list | None = None  # [first bytes, length so far] of a line being skipped
     with stream:
-        while block := _read(stream, read_bytes, path):
+        started = False  # whether any text was read
+        while block := _read(stream, read_bytes, path, started):
+            started = True
             start = 0
             end = _first_line_end(block)
             if long_line is not None or tail + (end if end >= 0 else len(block)) > limit:
@@ -171,6 +220,8 @@ def read_pieces(
                 n_lines = 0
         if long_line is not None:
             pending += _too_long_line(long_line[0], long_line[1])
+        if block is None:
+            _cut_off(pending, tail, lf_offsets)
         if pending:
             yield _take(pending, len(pending), lf_offsets)
 
@@ -233,11 +284,28 @@ def read_ahead(items: Iterator, ahead: int = 1) -> Iterator:
             yield item
 
 
-def _read(stream, size: int, path: Path) -> bytes:
+def _read(stream, size: int, path: Path, started: bool) -> bytes | None:
+    """The next block of the stream; None where a gzip stream breaks off without its end marker once
+    some text was read (``started``; before any, the file is broken)."""
     try:
         return stream.read(size)
-    except (EOFError, gzip.BadGzipFile, zlib.error) as err:
+    except EOFError as err:
+        if not started:
+            raise IngestError(f"{path}: broken gzip stream ({err})") from None
+        return None
+    except (gzip.BadGzipFile, zlib.error) as err:
         raise IngestError(f"{path}: broken gzip stream ({err})") from None
+
+
+def _cut_off(pending: bytearray, tail: int, lf_offsets: list[np.ndarray]) -> None:
+    """End the text where a gzip stream broke off: its unfinished last line (the last ``tail`` bytes of
+    ``pending``, perhaps none) becomes the TRUNCATED marker line with its first bytes."""
+    head = bytes(pending[len(pending) - tail :][:HEAD_TEXT]) if tail else b""
+    del pending[len(pending) - tail :]
+    if pending and pending[-1] not in (10, 13):  # after an over-long line's marker: a line of its own
+        lf_offsets.append(np.array([len(pending)], dtype=np.int64))
+        pending += b"\n"
+    pending += TRUNCATED + head
 
 
 def _first_line_end(block: bytes) -> int:
@@ -250,18 +318,23 @@ def _too_long_line(head: bytes, length: int) -> bytes:
     return TOO_LONG + b"%d\x00" % length + head
 
 
-def too_long_reason(raw: bytes) -> str | None:
-    """The reject reason of an over-long line's marker (None for any other line)."""
-    if not raw.startswith(TOO_LONG):
-        return None
-    length = int(raw[len(TOO_LONG) :].split(b"\x00", 1)[0])
-    return f"{TOO_LONG_PREFIX} ({length:,} bytes; limits.max_line_bytes)"
+def marker_reason(raw: bytes) -> str | None:
+    """The reject reason of a line the reader replaced by a marker, an over-long line (TOO_LONG) or the
+    line a truncated gzip stream broke off in (TRUNCATED); None for any other line."""
+    if raw.startswith(TOO_LONG):
+        length = int(raw[len(TOO_LONG) :].split(b"\x00", 1)[0])
+        return f"{TOO_LONG_PREFIX} ({length:,} bytes; limits.max_line_bytes)"
+    if raw.startswith(TRUNCATED):
+        return f"{TRUNCATED_PREFIX}, without its end marker (a truncated file): this line may be cut short"
+    return None
 
 
 def reject_text(raw: bytes, text: str | None) -> str:
-    """A rejected line as it goes into rejects.csv: its printable start (an over-long line's first bytes)."""
+    """A rejected line as it goes into rejects.csv: its printable start (a marker line's first bytes)."""
     if raw.startswith(TOO_LONG):
         return printable(raw[len(TOO_LONG) :].split(b"\x00", 1)[1])
+    if raw.startswith(TRUNCATED):
+        return printable(raw[len(TRUNCATED) :])
     return printable(text if text is not None else raw)
 
 
@@ -674,8 +747,8 @@ def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout, dupl
     for i, raw in _lines_in_blocks(store, np.asarray(rows, dtype=np.int64)):
         verdict = known.get(raw)
         if verdict is None:
-            long_reason = too_long_reason(raw)
-            verdict = ("reject", long_reason) if long_reason else classify(store.decode(raw), layout, index)
+            marked = marker_reason(raw)
+            verdict = ("reject", marked) if marked else classify(store.decode(raw), layout, index)
             if verdict[0] != "sample" and len(known) < KNOWN_VERDICTS:
                 known[raw] = verdict
         if verdict[0] == "recognised":

@@ -27,6 +27,7 @@ from allanflow.ingest.lines import (
     HOST_STAMP,
     NUMBER,
     TOO_LONG_PREFIX,
+    TRUNCATED_PREFIX,
     IngestError,
     Layout,
     LineStore,
@@ -433,6 +434,7 @@ class _Assembler:
         self.path, self.layout, self.meta, self.limits = path, layout, meta, limits
         self.on_samples, self.on_rejects = on_samples, on_rejects
         self.n_too_long = 0
+        self.truncated_at: int | None = None  # the line where a gzip stream broke off
         self.rate_hz = sensor.get("rate_hz") or meta.get("rate_hz_header")
         self.host_time = MidnightUnwrap() if layout.host_time and "t" not in layout.quantities else None
         self.bursts = BurstRetimer()  # host stamps shared by a USB burst of lines: each line keeps its sample
@@ -487,6 +489,10 @@ class _Assembler:
     def _emit_rejects(self, store: LineStore, lines: np.ndarray, reasons: list[str]) -> None:
         """The chunk's rejects as frames of REJECT_BATCH rows, their text taken from the chunk."""
         self.n_too_long += sum(reason.startswith(TOO_LONG_PREFIX) for reason in reasons)
+        self.truncated_at = next(
+            (int(n) + self.lines_before for n, r in zip(lines, reasons) if r.startswith(TRUNCATED_PREFIX)),
+            self.truncated_at,
+        )
         for at in range(0, lines.size, REJECT_BATCH):
             part = lines[at : at + REJECT_BATCH]
             texts = _reject_texts(store, part - 1)
@@ -577,6 +583,11 @@ class _Assembler:
         if self.n_too_long:  # one such line can hold most of the file's bytes: never a silent pass
             self.meta.setdefault("warnings", []).append(
                 f"{self.n_too_long} line(s) longer than limits.max_line_bytes rejected unread (see rejects.csv)"
+            )
+        if self.truncated_at is not None:  # a capture stopped mid-write: what it wrote is kept, said aloud
+            self.meta.setdefault("warnings", []).append(
+                f"the gzip stream breaks off at line {self.truncated_at:,} without its end marker (a truncated "
+                "file, as when a capture is stopped mid-write): the lines before it were read, that line rejected"
             )
         n, n_rejects = counts["n_data_lines"], counts["n_rejects"]
         if n == 0:
