@@ -584,7 +584,7 @@ class _Assembler:
             self.meta.setdefault("warnings", []).append(
                 f"{self.n_too_long} line(s) longer than limits.max_line_bytes rejected unread (see rejects.csv)"
             )
-        if self.truncated_at is not None:  # a capture stopped mid-write: what it wrote is kept, said aloud
+        if self.truncated_at is not None:  # a capture stopped mid-write: what it wrote is kept, and said so
             self.meta.setdefault("warnings", []).append(
                 f"the gzip stream breaks off at line {self.truncated_at:,} without its end marker (a truncated "
                 "file, as when a capture is stopped mid-write): the lines before it were read, that line rejected"
