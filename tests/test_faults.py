@@ -58,6 +58,33 @@ def test_a_file_of_nul_bytes_is_named_as_such(tmp_path):
     )
 
 
+def _spreadsheet(path) -> None:
+    import zipfile
+
+    with zipfile.ZipFile(path, "w") as book:  # the container of an .xlsx, holding the log's text
+        book.writestr("xl/worksheets/sheet1.xml", TEXT)
+
+
+@pytest.mark.parametrize(
+    ("make", "kind"),
+    [
+        (_spreadsheet, "a zip archive (an .xlsx or .ods spreadsheet is one): export the sheet as CSV"),
+        (lambda path: path.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR" + bytes(range(256)) * 8), "a PNG image"),
+        (
+            lambda path: path.write_bytes(b"#ROSBAG V2.0\n" + b"\x07" * 4000),
+            "a ROS 1 bag: set its sensor's format to rosbag",
+        ),
+        (lambda path: path.write_bytes(gzip.compress(b"%PDF-1.7\n" + TEXT.encode())), "a PDF document"),
+    ],
+)
+def test_a_file_that_is_no_log_is_named_for_what_it_is(tmp_path, make, kind):
+    path = tmp_path / "taken.log"
+    make(path)
+    with pytest.raises(IngestError) as err:
+        ingest(path, MPU)
+    assert str(err.value) == f"{path}: {kind}, not a text log (mpu6050-serial)"
+
+
 def test_a_lone_surrogate_in_utf16_is_a_reject_not_a_fault(tmp_path):
     data = ("\ufeff" + TEXT).encode("utf-16-le")
     inside = data.index("5,50,".encode("utf-16-le")) + 4  # within the time stamp of sample 5

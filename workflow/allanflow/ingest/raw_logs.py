@@ -353,6 +353,23 @@ def check_layout(path: str | Path, sensor: dict) -> None:
     _layout(LineStore(data, line_ends=line_ends), sensor, Path(path))
 
 
+# the first bytes of files taken for a log by mistake, and what to do instead; tested on the text as read
+# (a gzip's, its line ends LF), so no signature holds a CR
+FILE_SIGNATURES = (
+    (b"PK\x03\x04", "a zip archive (an .xlsx or .ods spreadsheet is one): export the sheet as CSV"),
+    (b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1", "an OLE2 file (an .xls spreadsheet is one): export the sheet as CSV"),
+    (b"\x89PNG", "a PNG image"),
+    (b"\xff\xd8\xff", "a JPEG image"),
+    (b"%PDF-", "a PDF document"),
+    (b"#ROSBAG V2.0", "a ROS 1 bag: set its sensor's format to rosbag"),
+    (b"\x89MCAP", "an MCAP file (ROS 2 bag storage): set its sensor's format to rosbag"),
+    (b"SQLite format 3\x00", "an SQLite database (ROS 2 bag storage is one): set its sensor's format to rosbag"),
+    (b"\xfd7zXZ\x00", "an xz archive: decompress it (or compress the log with gzip, which is read)"),
+    (b"\x28\xb5\x2f\xfd", "a zstd archive: decompress it (or compress the log with gzip, which is read)"),
+    (b"7z\xbc\xaf\x27\x1c", "a 7-Zip archive: extract the log from it"),
+)
+
+
 def _layout(store: LineStore, sensor: dict, path: Path) -> tuple[Layout, int, set[int], dict]:
     """The layout of the file's data lines, read from its first piece: the layout, the index of the first
     data line, the lines before it that are recognised (header, comments) and the metadata so far."""
@@ -361,6 +378,9 @@ def _layout(store: LineStore, sensor: dict, path: Path) -> tuple[Layout, int, se
     if not data or (len(data) < 1 << 20 and not data.strip()):
         raise IngestError(f"{path}: file is empty")
     sample = data[:100_000]
+    kind = next((what for magic, what in FILE_SIGNATURES if data.startswith(magic)), None)
+    if kind:
+        raise IngestError(f"{path}: {kind}, not a text log ({fmt})")
     if sample.count(b"\x00") > 0.3 * len(sample):
         raise IngestError(f"{path}: binary file, expected a text log ({fmt}){_wide_text_hint(sample)}")
     encoding = store.choose_encoding(("utf-8", "gb18030") if fmt == "beedata" else ("utf-8", "latin-1"))
