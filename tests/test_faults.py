@@ -354,7 +354,7 @@ def test_a_targeted_run_reports_only_its_session_and_succeeds(tmp_path):
     result = snakemake(root, "results/m2/qc.json")
     assert result.returncode == 0, result.stderr[-3000:]
     screen = result.stdout[result.stdout.index("allanflow: ") :].splitlines()
-    assert screen[0].startswith("allanflow: 1 sessions: ") and screen[0].endswith(", 0 fail")
+    assert screen[0].startswith("allanflow: 1 session: ") and screen[0].endswith(", 0 fail")
     assert screen[1].split()[0] == "m2" and screen[-1] == "  exit status 0 (fail_run_on: fail)"
     assert "incomplete" not in result.stdout and " m1 " not in result.stdout
 

@@ -542,6 +542,16 @@ def test_an_over_long_line_is_a_reject_and_a_warning(tmp_path):
     assert any("limits.max_line_bytes" in w for w in result.meta["warnings"])
 
 
+def test_decimal_accelerations_given_an_mpu6050_in_raw_counts_are_refused_at_their_line(tmp_path):
+    rows = [f"{i * 0.01:.2f},0.0384,-0.0121,9.8066,0.001,0.002,0.003" for i in range(60)]
+    path = write(tmp_path, "phone.csv", "t,ax,ay,az,gx,gy,gz\n" + "\n".join(rows) + "\n")
+    with pytest.raises(IngestError) as err:
+        ingest(path, MPU)
+    assert str(err.value).startswith(f"{path}:2: acceleration 0.0384 is not a whole count")
+    # the same values are read where the sensor says they are in m/s^2
+    assert ingest(path, MPU | {"accel_unit": "m/s^2", "gyro_unit": "rad/s"}).samples.height == 60
+
+
 def _cut_gzip(text: bytes, keep: float) -> bytes:
     """A gzip of ``text`` cut short after the share ``keep`` of its bytes, as a capture stopped mid-write
     leaves it."""

@@ -208,6 +208,7 @@ def test_a_column_name_may_hold_commas_and_spaces():
         ("x=a", "'x=a' is not QUANTITY=NAME"),
         ("ax=", "'ax=' is not"),
         ("ax=a,ax=b", "ax given twice"),
+        ("t=t,ax=ax,foo=ay", "unknown quantity 'foo' in 't=t,ax=ax,foo=ay', expected one of t, ax,"),
     ]:
         with pytest.raises(ConfigError, match=re.escape(message)):
             parse_columns(bad)

@@ -569,7 +569,12 @@ def parser() -> argparse.ArgumentParser:
         "du2018-mpu6050-gyro, du2018-a302ex (the study's sensors, Table 2 in consistent SI)",
     )
     s.add_argument(
-        "--format", choices=["mpu6050-serial", "beedata", "csv"], default="mpu6050-serial", help="log format to write"
+        "--format",
+        choices=["mpu6050-serial", "beedata", "csv"],
+        default="mpu6050-serial",
+        help="log format to write: mpu6050-serial (a csv-header log of raw counts), beedata (an A302EX "
+        "table), or csv (header t,ax,ay,az,gx,gy,gz,temp_c in s, m/s^2, rad/s, degC: add it with "
+        "--columns t=t,ax=ax,ay=ay,az=az,gx=gx,gy=gy,gz=gz,temp=temp_c)",
     )
     s.add_argument("--duration-s", type=float, default=3 * 3600.0, help="record length in s (default 3 h)")
     s.add_argument("--rate-hz", type=float, default=1 / 0.257, help="sampling rate in Hz (default 1/0.257)")

@@ -96,6 +96,9 @@ _TEMP_NAMES = {"temp_raw": "raw", "temp": "raw", "temperature": "c", "temp_c": "
 BANNERS = ("initializing", "testing device", "mpu6050 connection", "reading", "ready", "start")
 
 
+DECIMAL_CHECK_LINES = 50  # data lines of an MPU6050 log in raw counts checked for fractional values
+
+
 def _mpu_scales(sensor: dict) -> tuple[float, float, str, str]:
     gravity = float(sensor.get("gravity", STANDARD_GRAVITY))
     accel_unit = sensor.get("accel_unit", "raw")
@@ -163,6 +166,32 @@ def _mpu_layout(lines: list[str | None], sensor: dict, path: Path) -> tuple[Layo
     raise IngestError(
         f"{path}: no MPU6050 data found (expected a CSV header with ax.., 'a/g:' lines or rows of numbers)"
     )
+
+
+def _refuse_decimal_counts(lines: list[str | None], layout: Layout, first: int, path: Path) -> None:
+    """Raw counts are whole numbers: a log whose first data lines hold fractional accelerations (a CSV in
+    m/s^2 given an MPU6050 sensor) is refused there, rather than read as counts and failed by the
+    gravity check after the run."""
+    accel = [k for k, name in enumerate(layout.fields) if layout.roles.get(name, ("",))[0] in ("ax", "ay", "az")]
+    lines = _strip_stamps(lines) if layout.host_time else lines
+    whole, fractional = 0, []  # lines of whole counts; (line, value) of the others
+    for i in range(first, min(len(lines), first + DECIMAL_CHECK_LINES)):
+        text = lines[i]
+        parts = [p for p in _SPLIT_ANY.split(text.strip()[len(layout.prefix) :]) if p] if text else []
+        values = [parts[k] for k in accel] if len(parts) == len(layout.fields) else []
+        if not values or not all(NUMBER.match(v) for v in values):
+            continue
+        odd = next((v for v in values if not float(v).is_integer()), None)
+        if odd is None:
+            whole += 1
+        else:
+            fractional.append((i + 1, odd))
+    if len(fractional) > whole:
+        line, value = fractional[0]
+        raise IngestError(
+            f"{path}:{line}: acceleration {value} is not a whole count, as the raw values of an MPU6050 serial "
+            "log are (accel_unit: raw): for a log in m/s^2 or g give the sensor's accel_unit, or format: csv"
+        )
 
 
 def _strip_stamps(lines: list[str | None]) -> list[str | None]:
@@ -389,6 +418,8 @@ def _layout(store: LineStore, sensor: dict, path: Path) -> tuple[Layout, int, se
     if fmt == "mpu6050-serial":
         layout, first, dialect, recognised = _mpu_layout(head, sensor, path)
         accel, gyro, accel_unit, gyro_unit = _mpu_scales(sensor)
+        if accel_unit == "raw":
+            _refuse_decimal_counts(head, layout, first, path)
         meta |= {
             "dialect": dialect,
             "accel_unit_in": accel_unit,

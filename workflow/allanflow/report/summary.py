@@ -101,7 +101,7 @@ def render_text(rows: list[dict], results_dir: str | Path, fail_run_on: str, sto
     counts = {s: sum(r["status"] == s for r in rows) for s in (*STATUS_RANK, NOT_CHECKED)}
     unchecked = f", {counts[NOT_CHECKED]} {NOT_CHECKED}" if counts[NOT_CHECKED] else ""
     tally = f"{counts['pass']} pass, {counts['warn']} warn, {counts['fail']} fail{unchecked}"
-    lines = [f"allanflow: {len(rows)} sessions: {tally}"]
+    lines = [f"allanflow: {len(rows)} session{'' if len(rows) == 1 else 's'}: {tally}"]
     for r in rows:
         lines.append(f"  {r['session']:<16} {r['status'].upper():<4}  {r['report'] or '(no report)'}")
         reasons = r["reasons"] if r["status"] != "pass" else []

@@ -48,6 +48,7 @@ DATASHEET_KINDS = ("accel", "gyro")
 DATASHEET_TERMS = ("Q", "N", "B", "K", "R")
 # a comma starts the next pair only before "quantity=": a column's own name may hold commas
 COLUMN_SPLIT = re.compile(r",\s*(?=(?:" + "|".join(COLUMN_QUANTITIES) + r")\s*=)")
+UNKNOWN_PAIR = re.compile(r",\s*([A-Za-z_]\w*)\s*=")  # ",word=" inside a name: a pair of no known quantity
 
 
 def parse_columns(text: str) -> dict[str, str]:
@@ -60,6 +61,12 @@ def parse_columns(text: str) -> dict[str, str]:
         if not equals or quantity not in COLUMN_QUANTITIES or not name.strip():
             raise ConfigError(
                 f"--columns: {pair!r} is not QUANTITY=NAME with QUANTITY one of {', '.join(COLUMN_QUANTITIES)}"
+            )
+        unknown = UNKNOWN_PAIR.search(name)
+        if unknown:  # a mistyped quantity would otherwise end up in the previous column's name
+            raise ConfigError(
+                f"--columns: unknown quantity {unknown.group(1)!r} in {text.strip()!r}, expected one of "
+                f"{', '.join(COLUMN_QUANTITIES)}"
             )
         if quantity in columns:
             raise ConfigError(f"--columns: {quantity} given twice")
