@@ -31,6 +31,7 @@ def broken(path: list, value=None, delete: bool = False) -> dict:
     ("cfg", "message"),
     [
         (broken(["sessions", "s1", "colour"], "red"), "unknown key 'colour' under sessions.s1"),
+        (broken(["sessions", "s1", "lable"], "x"), "unknown key 'lable' under sessions.s1 (did you mean 'label'?)"),
         (broken(["sessions", "s1", "sensor"], "nope"), "sessions.s1.sensor: unknown sensor 'nope'"),
         (broken(["sessions", "s1", "raw"], "raw/missing.log"), "sessions.s1.raw: file not found: raw/missing.log"),
         (broken(["sensors", "mpu", "format"], delete=True), "sensors.mpu: 'format' is a required property"),

@@ -10,6 +10,7 @@ defaults are the schema's ``default:`` values, applied once by :func:`resolved`.
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
@@ -130,8 +131,11 @@ def _key_path(error: jsonschema.ValidationError) -> str:
 
 def _one_line(error: jsonschema.ValidationError) -> str:
     if error.validator == "additionalProperties":
-        extra = sorted(set(error.instance) - set(error.schema.get("properties", {})))
-        return f"config: unknown key {', '.join(map(repr, extra))} under {_key_path(error)}"
+        known = error.schema.get("properties", {})
+        extra = sorted(set(error.instance) - set(known))
+        close = [m for k in extra for m in difflib.get_close_matches(str(k), known, n=1, cutoff=0.75)]
+        hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+        return f"config: unknown key {', '.join(map(repr, extra))} under {_key_path(error)}{hint}"
     if error.validator == "required":
         return f"config: {_key_path(error)}: {error.message}"
     if "propertyNames" in error.schema_path:
