@@ -26,7 +26,8 @@ def test_the_bounds_are_nist_sp1065_eq_45():
 def test_a_vanishing_edf_bounds_nothing_from_above_without_a_numpy_warning():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        lo, hi = chi2_bounds(np.array([1.0, 1.0, 1.0]), np.array([1e-3, np.nan, 5.0]), 0.95)
-    assert hi[0] == np.inf and 0 < lo[0] < np.inf
-    assert np.isnan(lo[1]) and np.isnan(hi[1])
-    assert lo[2] < 1 < hi[2] < np.inf
+        # 1e-3: the quantile underflows to zero; 0.0101: to a subnormal, whose quotient overflows
+        lo, hi = chi2_bounds(np.ones(4), np.array([1e-3, 0.0101, np.nan, 5.0]), 0.95)
+    assert hi[0] == hi[1] == np.inf and 0 < lo[0] < np.inf
+    assert np.isnan(lo[2]) and np.isnan(hi[2])
+    assert lo[3] < 1 < hi[3] < np.inf

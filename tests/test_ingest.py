@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import zlib
 
 import numpy as np
 import pytest
@@ -577,6 +578,26 @@ def test_a_truncated_gzip_keeps_the_lines_before_its_break_and_says_so(tmp_path,
     assert accounted(result)
 
 
+def test_a_gzip_broken_in_its_header_lines_says_so_in_its_error(tmp_path):
+    text = ("# logger=bench\n" * 40 + HEADER + "\n" + "\n".join(mpu_rows(100)) + "\n").encode()
+    packed = gzip.compress(text, mtime=0)
+    cut = next(k for k in range(12, len(packed)) if len(zlib.decompressobj(31).decompress(packed[:k])) > 300)
+    (tmp_path / "cut.log.gz").write_bytes(packed[:cut])
+    with pytest.raises(IngestError, match=r"no MPU6050 data found .*; the gzip stream breaks off at line \d+,"):
+        ingest(tmp_path / "cut.log.gz", MPU)
+
+
+def test_a_cut_short_gzip_of_several_members_keeps_the_whole_members(tmp_path):
+    """The serial capture writes a gzip member a second: a file cut right after one keeps its lines."""
+    first = (HEADER + "\n" + "\n".join(mpu_rows(60)) + "\n").encode()
+    second = ("\n".join(mpu_rows(30, start_ms=600)) + "\n").encode()
+    for extra in (b"", b"\x1f", gzip.compress(second, mtime=0)[:15]):
+        (tmp_path / "m.log.gz").write_bytes(gzip.compress(first, mtime=0) + extra)
+        result = ingest(tmp_path / "m.log.gz", MPU)
+        assert result.samples.height == 60 and accounted(result)
+        assert bool(extra) == any(r[1].startswith("the gzip stream breaks off") for r in result.rejects)
+
+
 def test_a_gzip_broken_before_any_text_is_a_broken_file(tmp_path):
     (tmp_path / "cut.log.gz").write_bytes(_cut_gzip(b"sample,time_ms\n" * 1000, 0.5)[:12])
     with pytest.raises(IngestError, match="broken gzip stream"):
@@ -602,6 +623,36 @@ def test_pieces_end_at_line_ends_and_carry_the_offsets_of_their_lf(
     for (piece, lf), (after, _) in zip(pieces, pieces[1:] + [(b"", None)]):
         assert lf.tolist() == [i for i, byte in enumerate(piece) if byte == ord("\n")]
         assert piece.endswith(b"\n") or (piece.endswith(b"\r") and not after.startswith(b"\n")) or not after
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    data=st.lists(st.sampled_from([b"12,3", b"x", b"\n", b"\r", b"\r\n", b",,"]), min_size=1, max_size=300).map(
+        b"".join
+    ),
+    keep=st.floats(0.0, 1.0),
+    chunk_bytes=st.integers(1, 64),
+    read_bytes=st.integers(1, 16),
+)
+def test_a_cut_short_gzip_reads_as_its_whole_lines_then_the_marker_of_the_line_it_broke_off_in(
+    tmp_path, monkeypatch, data, keep, chunk_bytes, read_bytes
+):
+    from allanflow.ingest import lines
+
+    monkeypatch.setattr(lines, "READ_BYTES", read_bytes)
+    packed = gzip.compress(data, mtime=0)
+    cut = packed[: max(2, int(keep * (len(packed) - 1)))]  # the gzip magic at least, never the whole file
+    (tmp_path / "p.log.gz").write_bytes(cut)
+    text = zlib.decompressobj(31).decompress(cut)  # what the cut file holds
+    if not text:
+        with pytest.raises(IngestError, match="broken gzip stream"):
+            list(lines.read_pieces(tmp_path / "p.log.gz", chunk_bytes=chunk_bytes))
+        return
+    whole = max(text.rfind(b"\n"), text.rfind(b"\r")) + 1  # the text's whole lines (a last CR ends one)
+    pieces = list(lines.read_ahead(lines.read_pieces(tmp_path / "p.log.gz", chunk_bytes=chunk_bytes)))
+    assert b"".join(piece for piece, _ in pieces) == text[:whole] + lines.TRUNCATED + text[whole:]
+    for piece, lf in pieces:
+        assert lf.tolist() == [i for i, byte in enumerate(piece) if byte == ord("\n")]
 
 
 @settings(max_examples=300, deadline=None)

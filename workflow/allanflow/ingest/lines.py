@@ -10,7 +10,6 @@ separated, prefixed lines, non-UTF-8 text) go through the per-line classifier en
 from __future__ import annotations
 
 import csv
-import gzip
 import os
 import re
 import stat
@@ -42,6 +41,8 @@ CHUNK_LINES = 1 << 20  # lines per chunk at most: a chunk's per-line bookkeeping
 READ_BYTES = 1 << 20  # bytes read at a time (at most the line limit, so a long line is seen growing)
 MAX_LINE_BYTES = 1 << 20  # default of limits.max_line_bytes: a longer line is rejected unread
 GZIP_MAGIC = b"\x1f\x8b"
+GZIP_READ_BYTES = 1 << 18  # compressed bytes read at a time
+GZIP_TEXT_BYTES = 1 << 20  # text inflated at a time at most
 # An over-long line is replaced in the stream by this marker, its length and its first bytes (NUL
 # bytes cannot be part of a text line, so the marker never meets real data).
 TOO_LONG = b"\x00too-long\x00"
@@ -79,42 +80,52 @@ def open_raw(path: str | Path):
 
 
 class _Gunzipped:
-    """The text of a gzip file, read as a file: a read that meets the end of a stream broken off (no end
-    marker) returns the text decompressed before it, which GzipFile.read would drop with its EOFError,
-    and the next read raises that EOFError. Closing it closes the file."""
+    """The text of a gzip file (one member or several, as the serial capture writes), inflated with
+    zlib, which checks each member's CRC and length. Where the file ends inside a member (a capture
+    stopped mid-write), the reads return the text inflated up to there, then one raises EOFError;
+    bytes that are no gzip member raise zlib.error. Closing it closes the file."""
 
     def __init__(self, handle) -> None:
         self.handle = handle
-        self.stream = gzip.GzipFile(fileobj=handle, mode="rb")
-        self.broken: EOFError | None = None
-
-    def read(self, size: int) -> bytes:
-        if self.broken is not None:
-            raise self.broken
-        parts, got = [], 0
-        while got < size:
-            try:
-                part = self.stream.read1(size - got)
-            except EOFError as err:
-                if not parts:
-                    raise
-                self.broken = err
-                break
-            if not part:
-                break
-            parts.append(part)
-            got += len(part)
-        return b"".join(parts)
+        self.seek(0)
 
     def seek(self, offset: int) -> None:
-        self.stream.seek(offset)
-        self.broken = None
+        """Back to the start (``offset`` 0, the only one a text stream needs)."""
+        if offset:
+            raise ValueError("a gzip stream is only rewound")
+        self.handle.seek(0)
+        self.member = zlib.decompressobj(wbits=31)  # 31: a gzip header and trailer
+        self.leftover = b""  # input not yet inflated: of this member, or after its end
+        self.text = bytearray()
+        self.ended = self.broken = False
+
+    def read(self, size: int) -> bytes:
+        while len(self.text) < size and not self.ended:
+            self._inflate()
+        if self.broken and not self.text:
+            raise EOFError("the file ends inside a gzip member, before its end marker")
+        part = bytes(self.text[:size])
+        del self.text[:size]
+        return part
+
+    def _inflate(self) -> None:
+        """Inflate at most GZIP_TEXT_BYTES more of the text (a gzip bomb is never held whole)."""
+        data = self.leftover or self.handle.read(GZIP_READ_BYTES)
+        if not data:
+            self.ended = True
+            self.broken = not self.member.eof
+            return
+        if self.member.eof:  # the member is whole: the next starts after any zero padding
+            data = data.lstrip(b"\0")
+            self.leftover = b""
+            if not data:
+                return
+            self.member = zlib.decompressobj(wbits=31)
+        self.text += self.member.decompress(data, GZIP_TEXT_BYTES)
+        self.leftover = self.member.unused_data if self.member.eof else self.member.unconsumed_tail
 
     def close(self) -> None:
-        try:
-            self.stream.close()
-        finally:
-            self.handle.close()
+        self.handle.close()
 
     def __enter__(self):
         return self
@@ -190,10 +201,14 @@ def read_pieces(
     n_lines = 0  # line ends (LF and CR) read since the last piece: the CHUNK_LINES cap
     lf_offsets: list[np.ndarray] = []  # of the LF in pending (never in its unfinished line: an LF ends one)
     long_line: list | None = None  # [first bytes, length so far] of a line being skipped
+    held_cr = False  # the last block ended with a CR, which ends a line unless an LF comes next
     with stream:
         started = False  # whether any text was read
         while block := _read(stream, read_bytes, path, started):
             started = True
+            if held_cr and block[:1] != b"\n":
+                tail = 0  # that CR ended the line: no line is unfinished
+            held_cr = False
             start = 0
             end = _first_line_end(block)
             if long_line is not None or tail + (end if end >= 0 else len(block)) > limit:
@@ -215,13 +230,18 @@ def read_pieces(
             n_lines += lf.size + (count_byte(block, 13, start) if has_cr else 0)
             last = _last_line_end(block, start, has_cr)
             tail = len(block) - start - last if last else tail + len(block) - start
+            held_cr = block.endswith(b"\r")
             if (len(pending) >= chunk_bytes or n_lines >= CHUNK_LINES) and len(pending) > tail:
                 yield _take(pending, len(pending) - tail, lf_offsets)
                 n_lines = 0
-        if long_line is not None:
+        if held_cr:
+            tail = 0  # the text's last byte, a CR, ends its last line
+        if block is None:  # the gzip stream broke off: its unfinished line, whole or not, is not data
+            head = long_line[0] if long_line is not None else bytes(pending[len(pending) - tail :][:HEAD_TEXT])
+            del pending[len(pending) - tail :]
+            pending += TRUNCATED + head
+        elif long_line is not None:
             pending += _too_long_line(long_line[0], long_line[1])
-        if block is None:
-            _cut_off(pending, tail, lf_offsets)
         if pending:
             yield _take(pending, len(pending), lf_offsets)
 
@@ -293,19 +313,8 @@ def _read(stream, size: int, path: Path, started: bool) -> bytes | None:
         if not started:
             raise IngestError(f"{path}: broken gzip stream ({err})") from None
         return None
-    except (gzip.BadGzipFile, zlib.error) as err:
+    except zlib.error as err:
         raise IngestError(f"{path}: broken gzip stream ({err})") from None
-
-
-def _cut_off(pending: bytearray, tail: int, lf_offsets: list[np.ndarray]) -> None:
-    """End the text where a gzip stream broke off: its unfinished last line (the last ``tail`` bytes of
-    ``pending``, perhaps none) becomes the TRUNCATED marker line with its first bytes."""
-    head = bytes(pending[len(pending) - tail :][:HEAD_TEXT]) if tail else b""
-    del pending[len(pending) - tail :]
-    if pending and pending[-1] not in (10, 13):  # after an over-long line's marker: a line of its own
-        lf_offsets.append(np.array([len(pending)], dtype=np.int64))
-        pending += b"\n"
-    pending += TRUNCATED + head
 
 
 def _first_line_end(block: bytes) -> int:

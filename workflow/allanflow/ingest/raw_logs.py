@@ -27,6 +27,7 @@ from allanflow.ingest.lines import (
     HOST_STAMP,
     NUMBER,
     TOO_LONG_PREFIX,
+    TRUNCATED,
     TRUNCATED_PREFIX,
     IngestError,
     Layout,
@@ -359,13 +360,33 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
     pieces = read_ahead(read_pieces(path, max_line_bytes=limits["max_line_bytes"]))
     data, line_ends = next(pieces, (b"", None))
     store = LineStore(data, line_ends=line_ends)
-    layout, first, recognised, meta = _layout(store, sensor, path)
+    layout, first, recognised, meta = _first_layout(store, sensor, path)
     assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
     assembler.feed(store, first, recognised)
     del store, data
     for data, line_ends in pieces:
         assembler.feed(LineStore(data, meta["encoding"], strip_bom=False, line_ends=line_ends), 0, set())
-    return assembler.finish()
+    try:
+        return assembler.finish()
+    except IngestError as err:
+        raise _noting_a_break(err, assembler.truncated_at) from None
+
+
+def _first_layout(store: LineStore, sensor: dict, path: Path) -> tuple[Layout, int, set[int], dict]:
+    """:func:`_layout` of the first piece; its error names where a gzip stream broke off within it, which
+    may be why no data line was found."""
+    try:
+        return _layout(store, sensor, path)
+    except IngestError as err:
+        last = len(store)
+        raise _noting_a_break(err, last if last and store.raw(last - 1).startswith(TRUNCATED) else None) from None
+
+
+def _noting_a_break(err: IngestError, line: int | None) -> IngestError:
+    """``err``, saying where the gzip stream broke off (``line``; None: it did not)."""
+    if line is None:
+        return err
+    return IngestError(f"{err}; the gzip stream breaks off at line {line:,}, without its end marker")
 
 
 def check_layout(path: str | Path, sensor: dict) -> None:
@@ -379,7 +400,7 @@ def check_layout(path: str | Path, sensor: dict) -> None:
         data, line_ends = next(pieces, (b"", None))
     finally:
         pieces.close()
-    _layout(LineStore(data, line_ends=line_ends), sensor, Path(path))
+    _first_layout(LineStore(data, line_ends=line_ends), sensor, Path(path))
 
 
 # the first bytes of files taken for a log by mistake, and what to do instead; tested on the text as read

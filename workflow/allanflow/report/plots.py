@@ -498,9 +498,8 @@ def adev_panel(ax, part: pl.DataFrame, terms: dict | None, quality: dict | None,
     term -> {value, lo, hi, identifiable}; ``quality``: the axis' fit_quality), ``ylim`` (the axis' unit)."""
     tau = part["tau_s"].to_numpy()
     dev = part["adev"].to_numpy()
-    lo = np.nan_to_num(part["adev_lo"].to_numpy(), nan=0.0)
-    hi = np.nan_to_num(part["adev_hi"].to_numpy(), nan=0.0)
-    known = (lo > 0) & (hi > 0)
+    lo, hi = part["adev_lo"].to_numpy(), part["adev_hi"].to_numpy()
+    known = np.isfinite(lo) & np.isfinite(hi) & (lo > 0) & (hi > 0)  # NaN or inf: no band to draw
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.fill_between(tau[known], lo[known], hi[known], color="#7aa6c9", alpha=0.35, lw=0, label="68 % bounds")

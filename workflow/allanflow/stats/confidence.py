@@ -377,15 +377,15 @@ def chi2_bounds(dev: np.ndarray, edfs: np.ndarray, confidence: float) -> tuple[n
     -------
     lo, hi : numpy.ndarray
         dev * sqrt(edf / chi2_{1-p}(edf)) and dev * sqrt(edf / chi2_p(edf)), p = (1 - confidence) / 2
-        [unit of dev]. ``hi`` is inf where chi2_p(edf) underflows to zero (an EDF below about 0.02 at 95 %):
-        such an estimate bounds nothing from above.
+        [unit of dev]. ``hi`` is inf where edf / chi2_p(edf) overflows (an EDF below about 0.01 at 95 %): such
+        an estimate bounds nothing from above.
 
     References
     ----------
     NIST SP 1065 (2008), eq. (45).
     """
     tail = (1.0 - confidence) / 2.0
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         lo = dev * np.sqrt(edfs / chi2_quantile(1.0 - tail, edfs))
         hi = dev * np.sqrt(edfs / chi2_quantile(tail, edfs))
     return lo, hi

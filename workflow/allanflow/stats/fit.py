@@ -34,8 +34,8 @@ from allanflow.domain import TERMS, is_accel, kind_of
 
 BIAS_FACTOR = 2 * math.log(2) / math.pi  # plateau of flicker noise in the Allan variance
 CONFIDENCE = 0.95
-# bootstrap draws per axis: the coverage of 60 and 100 draws (benchmarks/coverage_study.py, 40 trials x 6
-# rows; docs/performance.md), at three quarters of the fit's CPU with 60
+# bootstrap draws per axis: the coverage of 60 on the same code (benchmarks/coverage_study.py, 40 trials x 6
+# rows; docs/performance.md), at 0.75x the fit's CPU with 60
 N_BOOT = 40
 IRLS_ROUNDS = 4
 BOUND_RTOL = 1e-7  # a profile bound's relative precision: far below the bootstrap's Monte-Carlo error
