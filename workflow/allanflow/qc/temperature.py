@@ -79,7 +79,10 @@ def temperature_check(info: dict, qc: dict, check) -> dict:
         f"{ramp:.2f} degC/h (warn > {limits['temp_ramp_warn_c_per_h']:g})"
     )
     if status != "pass":
-        detail += ": the bias follows temperature (see the coefficients); the Allan curve holds that drift"
+        measured = {"span": (span, "temp_span_warn_c"), "ramp": (ramp, "temp_ramp_warn_c_per_h")}
+        over = [what for what, (value, key) in measured.items() if value > limits[key]]
+        detail += f": the {' and the '.join(over)} past {'its' if len(over) == 1 else 'their'} limit; the bias "
+        detail += "follows temperature (see the coefficients), and the Allan curve holds that drift"
     return check("temperature", status, span, detail)
 
 
