@@ -34,9 +34,9 @@ from allanflow.domain import TERMS, is_accel, kind_of
 
 BIAS_FACTOR = 2 * math.log(2) / math.pi  # plateau of flicker noise in the Allan variance
 CONFIDENCE = 0.95
-# bootstrap draws per axis: the coverage of 60 on the same code (benchmarks/coverage_study.py, 40 trials x 6
-# rows; docs/performance.md), at 0.75x the fit's CPU with 60
-N_BOOT = 40
+# bootstrap draws per axis. 40 give the intervals the same coverage (docs/performance.md) but leave the
+# goodness-of-fit test's 99th percentile too noisy (tests/test_realworld.py): see docs/method/fit.md
+N_BOOT = 60
 IRLS_ROUNDS = 4
 BOUND_RTOL = 1e-7  # a profile bound's relative precision: far below the bootstrap's Monte-Carlo error
 
