@@ -578,7 +578,8 @@ class ExcludedRange(Contract):
 @contract
 class GoodnessOfFit(Contract):
     """The fit's weighted residual sum of squares over its n_points against its parametric bootstrap: the
-    simulated median and 99th percentile (threshold), the p-value, and whether it describes its curve."""
+    simulated median, the 99th percentile of the scaled chi-squared matched to the simulated draws
+    (threshold) and the p-value under it, and whether it describes its curve."""
 
     wrss: float | None
     threshold: float | None

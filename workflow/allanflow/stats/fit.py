@@ -34,9 +34,9 @@ from allanflow.domain import TERMS, is_accel, kind_of
 
 BIAS_FACTOR = 2 * math.log(2) / math.pi  # plateau of flicker noise in the Allan variance
 CONFIDENCE = 0.95
-# bootstrap draws per axis. 40 give the intervals the same coverage (docs/performance.md) but leave the
-# goodness-of-fit test's 99th percentile too noisy (tests/test_realworld.py): see docs/method/fit.md
-N_BOOT = 60
+# bootstrap draws per axis: 40 give the intervals the coverage of 100 (benchmarks/coverage_study.py) and
+# the goodness-of-fit test a 1.5 % false-alarm rate (benchmarks/gof_false_alarm.py); see docs/performance.md
+N_BOOT = 40
 IRLS_ROUNDS = 4
 BOUND_RTOL = 1e-7  # a profile bound's relative precision: far below the bootstrap's Monte-Carlo error
 
@@ -968,13 +968,13 @@ def write_failed(settings: dict, reason: str, noise_out: str, stage: str = "fit"
 # describe, and the terms of such a fit carry intervals that mean nothing. So: the weighted residual sum
 # of squares of every axis' fit is compared with the distribution the parametric bootstrap gives it
 # (the draws have the points' own chi-squared spread and their correlation across tau); a fit beyond
-# its GOF_QUANTILE percentile does not describe its curve. Its worst run of same-signed residuals is
+# the GOF_QUANTILE percentile of the scaled chi-squared matched to those draws does not describe its curve. Its worst run of same-signed residuals is
 # then excluded (from the shortest tau on when it starts there: a filter's hump), the fit redone, and
 # the test repeated on the kept range. Taus below FILTER_TAU_FACTOR time constants of a low-pass filter
 # the checks found are excluded from the start. What remains a misfit keeps its values, with intervals
 # widened by the Birge ratio (see below).
 
-GOF_QUANTILE = 99.0
+GOF_QUANTILE = 99.0  # percent, of the scaled chi-squared fitted to the refitted draws
 FILTER_TAU_FACTOR = 10.0
 FILTER_REASON_START = "below"  # how the reason of a range left out for a low-pass filter begins
 MIN_FIT_POINTS = 6
@@ -997,18 +997,95 @@ def refit_wrss(fit: PointFit, ratios: np.ndarray) -> np.ndarray:
 
 
 def goodness_of_fit(fit: PointFit, ratios: np.ndarray) -> dict:
-    """The fit's weighted residual sum of squares against its bootstrap distribution."""
+    """The fit's weighted residual sum of squares against its bootstrap distribution.
+
+    Parameters
+    ----------
+    fit : PointFit
+        The fit over its kept range.
+    ratios : numpy.ndarray
+        Its bootstrap draws (see :func:`bootstrap_ratios`).
+
+    Returns
+    -------
+    dict
+        ``wrss`` (dimensionless), ``threshold`` (its GOF_QUANTILE percentile under the model, see
+        :func:`scaled_chi2_quantile`), ``median`` of the refitted draws, ``p_value``, ``consistent``
+        (WRSS at or below the threshold) and ``n_points``.
+    """
     simulated = refit_wrss(fit, ratios)
     wrss = _wrss(fit.basis, fit.avar, fit.sigma, fit.theta)
-    threshold = float(np.percentile(simulated, GOF_QUANTILE))
+    threshold = scaled_chi2_quantile(simulated, GOF_QUANTILE / 100)
     return {
         "wrss": wrss,
         "threshold": threshold,
         "median": float(np.median(simulated)),
-        "p_value": float((np.count_nonzero(simulated >= wrss) + 1) / (simulated.size + 1)),
+        "p_value": scaled_chi2_sf(simulated, wrss),
         "consistent": bool(wrss <= threshold),
         "n_points": int(fit.tau.size),
     }
+
+
+def _scaled_chi2(samples: np.ndarray) -> tuple[float, float] | None:
+    """Scale g and degrees of freedom h of g·χ²_h with the samples' mean and variance; None when they
+    do not vary."""
+    mean, var = float(np.mean(samples)), float(np.var(samples, ddof=1))
+    if not (mean > 0 and var > 0 and math.isfinite(var)):
+        return None
+    return var / (2 * mean), 2 * mean**2 / var
+
+
+def scaled_chi2_quantile(samples: np.ndarray, q: float) -> float:
+    """The ``q`` quantile of the scaled chi-squared g·χ²_h fitted to ``samples`` by their mean and
+    variance.
+
+    Parameters
+    ----------
+    samples : numpy.ndarray
+        Draws of a non-negative statistic, a weighted sum of squares (at least two).
+    q : float
+        Probability, 0 < q < 1.
+
+    Returns
+    -------
+    float
+        The quantile, in the samples' unit; their largest value when they do not vary.
+
+    Notes
+    -----
+    A weighted residual sum of squares of correlated, nearly Gaussian points is a quadratic form, a sum
+    of chi-squared variables of one degree of freedom with unequal weights. Its distribution is close to
+    g·χ²_h with the same mean g·h and variance 2·g²·h (Satterthwaite 1946; Box 1954). The
+    two moments use every draw, where a high empirical percentile of a few dozen draws rests on the
+    largest one or two: with 40 draws, on records where the five-term model holds, the 99th percentile of
+    this fit flags 1.3 % of good fits, the empirical one 2.5 % (``docs/performance.md``).
+
+    References
+    ----------
+    F. E. Satterthwaite, "An approximate distribution of estimates of variance components," Biometrics
+    Bulletin 2 (1946), 110-114.
+    G. E. P. Box, "Some theorems on quadratic forms applied in the study of analysis of variance
+    problems, I," Ann. Math. Statist. 25 (1954), 290-302.
+    """
+    from scipy.stats import chi2
+
+    fitted = _scaled_chi2(samples)
+    if fitted is None:
+        return float(np.max(samples))
+    scale, dof = fitted
+    return float(scale * chi2.ppf(q, dof))
+
+
+def scaled_chi2_sf(samples: np.ndarray, value: float) -> float:
+    """P(X ≥ ``value``) for X the scaled chi-squared of :func:`scaled_chi2_quantile` fitted to
+    ``samples`` (when they do not vary: 1 at or below their value, else 0)."""
+    from scipy.stats import chi2
+
+    fitted = _scaled_chi2(samples)
+    if fitted is None:
+        return float(value <= np.max(samples))
+    scale, dof = fitted
+    return float(chi2.sf(value / scale, dof))
 
 
 def residual_run(fit: PointFit) -> tuple[int, int]:
