@@ -165,13 +165,13 @@ def test_validate_reports_a_bad_config_in_one_line(tmp_path):
     config.write_text("sensors: {}\nsessions: {}\n")
     result = run("validate", str(config))
     assert result.returncode == 2
-    assert result.stderr.strip().count("\n") == 0 and "config:" in result.stderr
+    assert result.stderr.strip().count("\n") == 0 and f"{config}:" in result.stderr
 
 
 def test_validate_reads_the_projects_config_yaml_by_default(tmp_path):
     (tmp_path / "config.yaml").write_text("sensors: {}\nsessions: {}\n")
     result = subprocess.run(["allanflow", "validate"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert result.returncode == 2 and "cannot read" not in result.stderr and "config:" in result.stderr
+    assert result.returncode == 2 and "cannot read" not in result.stderr and "config.yaml:" in result.stderr
 
 
 def test_the_sensor_options_offer_the_schemas_choices():

@@ -7,7 +7,16 @@ import os
 import time
 
 import pytest
-from allanflow.runtime.config import ConfigError, read_yaml, resolved, session_settings, stage_settings, validate
+from allanflow.runtime.config import (
+    ConfigError,
+    load,
+    located,
+    read_yaml,
+    resolved,
+    session_settings,
+    stage_settings,
+    validate,
+)
 
 GOOD = {
     "sensors": {"mpu": {"format": "mpu6050-serial", "accel_range_g": 2}},
@@ -128,6 +137,61 @@ def test_config_files_are_read_strictly(tmp_path, text, message):
         read_yaml(path)
     assert message in str(err.value) and "\n" not in str(err.value)
     assert time.perf_counter() - started < 5  # an alias bomb is refused without being expanded
+
+
+PROJECT = """\
+sensors:
+  mpu:
+    format: mpu6050-serial
+    accel_range_g: 2
+sessions:
+  s1:
+    sensor: mpu
+    raw: raw/mpu6050_a.log.gz
+"""
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ("gz\n", "gz\n    lable: x\n", "9: unknown key 'lable' under sessions.s1 (did you mean 'label'?)"),
+        ("raw: raw/mpu6050_a.log.gz", "raw: raw/missing.log", "8: sessions.s1.raw: file not found: raw/missing.log"),
+        ("sensor: mpu", "sensor: nope", "7: sessions.s1.sensor: unknown sensor 'nope'"),
+        ("accel_range_g: 2", "accel_range_g: 3", "4: sensors.mpu.accel_range_g: 3 is not one of [2, 4, 8, 16]"),
+        ("    format: mpu6050-serial\n", "", "2: sensors.mpu: 'format' is a required property"),
+        ("  s1:", "  s 1:", "6: sessions: id 's 1' may only hold"),
+        ("gz\n", "gz\nqc:\n  policy: {gap: fail}\n", "10: qc.policy: unknown name 'gap'"),
+        (
+            "gz\n",
+            "gz\nfit:\n  methods:\n    - ieee\n    - least-squares\n",
+            "12: fit.methods.1: 'least-squares' is not",
+        ),
+        ("gz\n", "gz\n    warmup: .nan\n", "9: sessions.s1.warmup: nan is not a finite number"),
+    ],
+)
+def test_a_bad_config_file_names_the_line_of_the_key(repo, tmp_path, monkeypatch, old, new, message):
+    monkeypatch.chdir(repo)
+    path = tmp_path / "config.yaml"
+    path.write_text(PROJECT.replace(old, new, 1))
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    assert str(err.value).startswith(f"{path}:{message}")
+
+
+def test_the_line_is_that_of_the_last_file_holding_the_key(repo, tmp_path, monkeypatch):
+    """As Snakemake merges them: a later config file (--configfile) overrides an earlier one; a value
+    only on the command line (--config) is in no file and keeps the message as it was."""
+    monkeypatch.chdir(repo)
+    first, second = tmp_path / "config.yaml", tmp_path / "bench.yaml"
+    first.write_text(PROJECT)
+    second.write_text("sessions:\n  s1:\n    warmup: -5\n")
+    cfg = copy.deepcopy(GOOD)
+    cfg["sessions"]["s1"]["warmup"] = -5
+    with pytest.raises(ConfigError) as err:
+        validate(cfg)
+    assert located(err.value, [first, second]).startswith(f"{second}:3: sessions.s1.warmup: -5 is out of range")
+    assert located(err.value, [first]) == str(err.value)
+    assert str(err.value).startswith("config: sessions.s1.warmup")
 
 
 def test_defaults_come_from_the_schema_and_each_stage_gets_its_slice(repo, monkeypatch):

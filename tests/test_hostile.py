@@ -82,15 +82,15 @@ def test_extra_allan_kinds_are_declared_outputs(built, tmp_path):
 
 
 BAD_CONFIGS = [
-    (lambda t: t.replace("  m2:", "  ..:"), "config: sessions: id '..' may only hold"),
-    (lambda t: t.replace("  m2:", "  '-h':"), "config: sessions: id '-h' may only hold"),
-    (lambda t: t.replace("  m2:", '  "m2\\n":'), "config: sessions: id 'm2\\n' may only hold"),
-    (lambda t: t.replace("  m2:", "  comparison:"), "config: sessions: id 'comparison' is reserved"),
-    (lambda t: t.replace("  m2:", "  12:"), "config: sessions: key 12 must be a string"),
+    (lambda t: t.replace("  m2:", "  ..:"), "sessions: id '..' may only hold"),
+    (lambda t: t.replace("  m2:", "  '-h':"), "sessions: id '-h' may only hold"),
+    (lambda t: t.replace("  m2:", '  "m2\\n":'), "sessions: id 'm2\\n' may only hold"),
+    (lambda t: t.replace("  m2:", "  comparison:"), "sessions: id 'comparison' is reserved"),
+    (lambda t: t.replace("  m2:", "  12:"), "sessions: key 12 must be a string"),
     (lambda t: t.replace("  m2:", "  m1:"), "config.yaml:"),  # a duplicate key
-    (lambda t: t.replace("warmup: 120", "warmup: .nan"), "config: sessions.m1.warmup: nan is not a finite number"),
-    (lambda t: t.replace("raw: raw/m2.log", "raw: raw"), "config: sessions.m2.raw: raw is a directory"),
-    (lambda t: t.replace("raw: raw/m2.log", "raw: raw/{session}.log"), "config: sessions.m2.raw: 'raw/{session}.log'"),
+    (lambda t: t.replace("warmup: 120", "warmup: .nan"), "sessions.m1.warmup: nan is not a finite number"),
+    (lambda t: t.replace("raw: raw/m2.log", "raw: raw"), "sessions.m2.raw: raw is a directory"),
+    (lambda t: t.replace("raw: raw/m2.log", "raw: raw/{session}.log"), "sessions.m2.raw: 'raw/{session}.log'"),
     (lambda t: t.replace("min_kept_s: 300", "min_kept_s: 300\n  policy: {gap: fail}"), "qc.policy: unknown name 'gap'"),
 ]
 
@@ -104,6 +104,7 @@ def test_bad_names_paths_and_numbers_stop_with_one_line(built, tmp_path, edit, m
     result = snakemake(root, "-n")
     lines = [line for line in (result.stdout + result.stderr).splitlines() if not line.startswith("Using ")]
     assert result.returncode != 0 and len(lines) == 1 and message in lines[0], lines[-5:]
+    assert lines[0].startswith("config.yaml:")  # the file and line of the key
 
 
 def test_a_failing_job_does_not_stop_the_other_sessions(built, tmp_path):

@@ -122,11 +122,15 @@ def test_bad_config_stops_before_any_job_with_one_line(built, tmp_path):
     shutil.copytree(built, root, symlinks=True)
     config = yaml.safe_load((root / "config.yaml").read_text())
     config["sessions"]["m1"]["raw"] = "raw/nowhere.log"
-    (root / "config.yaml").write_text(yaml.safe_dump(config))
+    text = yaml.safe_dump(config)
+    (root / "config.yaml").write_text(text)
     result = snakemake(root, "-n")
     assert result.returncode != 0
     output = [line for line in (result.stdout + result.stderr).splitlines() if not line.startswith("Using ")]
-    assert output == ["config: sessions.m1.raw: file not found: raw/nowhere.log"]  # beside the profile's note
+    line = text.splitlines().index("    raw: raw/nowhere.log") + 1
+    assert output == [
+        f"config.yaml:{line}: sessions.m1.raw: file not found: raw/nowhere.log"
+    ]  # beside the profile's note
 
 
 def test_outputs_are_byte_identical_across_runs(built, tmp_path, repo):

@@ -9,7 +9,14 @@ bug) fails the job loudly, so that Snakemake removes its outputs and a rerun rec
 
 
 class ConfigError(Exception):
-    """The configuration is unusable; the message is one line naming the key or the path."""
+    """The configuration is unusable; the message is one line naming the key or the path.
+
+    ``key``: the path of the config key at fault (``("sessions", "m1", "raw")``), by which the line of
+    the file that holds it is found (:func:`allanflow.runtime.config.located`); empty when none is."""
+
+    def __init__(self, message: str, key: tuple = ()) -> None:
+        super().__init__(message)
+        self.key = tuple(key)
 
 
 class InputError(Exception):

@@ -5,7 +5,13 @@ import os
 import re
 import sys
 
-from allanflow.runtime.config import ConfigError, resolved, stage_settings, validate
+from allanflow.runtime.config import (
+    ConfigError,
+    located,
+    resolved,
+    stage_settings,
+    validate,
+)
 from allanflow.export.estimators import FILES as EXPORT_FILES
 from allanflow.runtime.package_digest import package_digest
 
@@ -20,8 +26,10 @@ if not config.get("sessions"):
 try:
     validate(config)
 except ConfigError as err:
-    # one line naming the key or path, and no traceback: this is the user's input, not a bug
-    print(err, file=sys.stderr)
+    # one line naming the file, line and key, and no traceback: this is the user's input, not a bug
+    print(
+        located(err, ["config.yaml", *workflow.overwrite_configfiles]), file=sys.stderr
+    )
     sys.exit(1)
 
 

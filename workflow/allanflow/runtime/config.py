@@ -214,26 +214,35 @@ def _yaml_float(text: str) -> str:
     return f"{mantissa}e{exponent}" if exponent else mantissa
 
 
-def _walk(value, where: str, budget: list[int]):
+def _walk(value, key: tuple, budget: list[int]):
     """Every (key path, value) of a config, refusing non-string keys and a size past the bound."""
     budget[0] -= 1
     if budget[0] < 0:
         raise ConfigError(f"config: expands to more than {MAX_CONFIG_NODES:,} values (YAML aliases?)")
-    yield where, value
+    yield key, value
     if isinstance(value, dict):
-        for key, item in value.items():
-            if not isinstance(key, str):
-                raise ConfigError(f"config: {where or '(top level)'}: key {key!r} must be a string (quote it)")
-            yield from _walk(item, f"{where}.{key}" if where else key, budget)
+        for name, item in value.items():
+            if not isinstance(name, str):
+                where = _dotted(key) or "(top level)"
+                raise ConfigError(f"config: {where}: key {name!r} must be a string (quote it)", (*key, name))
+            yield from _walk(item, (*key, name), budget)
     elif isinstance(value, list):
         for i, item in enumerate(value):
-            yield from _walk(item, f"{where}[{i}]", budget)
+            yield from _walk(item, (*key, i), budget)
+
+
+def _dotted(key: tuple) -> str:
+    """A key path as the messages write it: sessions.m1.raw, allan.kinds[1]."""
+    out = ""
+    for part in key:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
 
 
 def _check_values(config: dict) -> None:
-    for where, value in _walk(config, "", [MAX_CONFIG_NODES]):
+    for key, value in _walk(config, (), [MAX_CONFIG_NODES]):
         if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"config: {where}: {value} is not a finite number")
+            raise ConfigError(f"config: {_dotted(key)}: {value} is not a finite number", key)
 
 
 def _check_ids(config: dict) -> None:
@@ -247,13 +256,15 @@ def _check_ids(config: dict) -> None:
             if not isinstance(name, str) or not ID_PATTERN.fullmatch(name):
                 raise ConfigError(
                     f"config: {section}: id {shown} may only hold A-Z a-z 0-9 _ . - (at most 64, not starting "
-                    f"with . or -)"
+                    f"with . or -)",
+                    (section, name),
                 )
             if name.lower() in RESERVED_IDS:
-                raise ConfigError(f"config: {section}: id {shown} is reserved (a folder of results/)")
+                raise ConfigError(f"config: {section}: id {shown} is reserved (a folder of results/)", (section, name))
             if name.lower() in folded:
                 raise ConfigError(
-                    f"config: {section}: ids {folded[name.lower()]!r} and {name!r} differ only in case (one folder)"
+                    f"config: {section}: ids {folded[name.lower()]!r} and {name!r} differ only in case (one folder)",
+                    (section, name),
                 )
             folded[name.lower()] = name
 
@@ -261,21 +272,22 @@ def _check_ids(config: dict) -> None:
 def _check_raw(sid: str, raw: str, base_dir: Path, folder_ok: bool = False) -> None:
     """A raw path is taken literally and must name a regular file (not a directory, FIFO or device);
     a directory only where ``folder_ok`` (a ROS 2 bag is a folder)."""
-    key = f"config: sessions.{sid}.raw"
+    key, where = f"config: sessions.{sid}.raw", ("sessions", sid, "raw")
     if PATH_FORBIDDEN.search(raw):
         raise ConfigError(
             f"{key}: {raw!r} holds braces, angle brackets or control characters, which Snakemake would "
-            f"expand; rename the file"
+            f"expand; rename the file",
+            where,
         )
     try:
         mode = os.stat(base_dir / raw).st_mode
     except FileNotFoundError:
-        raise ConfigError(f"{key}: file not found: {raw}") from None
+        raise ConfigError(f"{key}: file not found: {raw}", where) from None
     except OSError as err:
-        raise ConfigError(f"{key}: cannot read {raw} ({err.strerror})") from None
+        raise ConfigError(f"{key}: cannot read {raw} ({err.strerror})", where) from None
     if not stat.S_ISREG(mode) and not (folder_ok and stat.S_ISDIR(mode)):
         kind = "a directory" if stat.S_ISDIR(mode) else ("a FIFO" if stat.S_ISFIFO(mode) else "not a regular file")
-        raise ConfigError(f"{key}: {raw} is {kind}, expected a regular file")
+        raise ConfigError(f"{key}: {raw} is {kind}, expected a regular file", where)
 
 
 def validate(config: dict, base_dir: str | Path = ".") -> None:
@@ -288,35 +300,89 @@ def validate(config: dict, base_dir: str | Path = ".") -> None:
     validator = jsonschema.Draft202012Validator(schema())
     errors = sorted(validator.iter_errors(config), key=lambda e: (len(e.absolute_path), str(e.absolute_path)))
     if errors:
-        raise ConfigError(_one_line(errors[0]))
+        raise ConfigError(_one_line(errors[0]), _error_key(errors[0]))
     for sid, session in config["sessions"].items():
         if session["sensor"] not in config["sensors"]:
             known = ", ".join(sorted(config["sensors"]))
             raise ConfigError(
-                f"config: sessions.{sid}.sensor: unknown sensor {session['sensor'][:80]!r} (known: {known})"
+                f"config: sessions.{sid}.sensor: unknown sensor {session['sensor'][:80]!r} (known: {known})",
+                ("sessions", sid, "sensor"),
             )
         _check_raw(
             sid, session["raw"], Path(base_dir), folder_ok=config["sensors"][session["sensor"]]["format"] == "rosbag"
         )
     for sid, sensor in config["sensors"].items():
         if sensor["format"] == "csv" and "columns" not in sensor and "preset" not in sensor:
-            raise ConfigError(f"config: sensors.{sid}.columns: required for format csv (or a preset:)")
+            raise ConfigError(
+                f"config: sensors.{sid}.columns: required for format csv (or a preset:)", ("sensors", sid)
+            )
         if sensor["format"] != "csv" and ("preset" in sensor or "decimal" in sensor):
             key = "preset" if "preset" in sensor else "decimal"
-            raise ConfigError(f"config: sensors.{sid}.{key}: only for format csv")
+            raise ConfigError(f"config: sensors.{sid}.{key}: only for format csv", ("sensors", sid, key))
         csv_without_clock = (
             sensor["format"] == "csv" and "preset" not in sensor and "t" not in sensor.get("columns", {})
         )
         if csv_without_clock and "rate_hz" not in sensor:
-            raise ConfigError(f"config: sensors.{sid}.rate_hz: required when columns has no t")
+            raise ConfigError(f"config: sensors.{sid}.rate_hz: required when columns has no t", ("sensors", sid))
+
+
+def _error_key(error: jsonschema.ValidationError) -> tuple:
+    """The key path of a schema error: the unknown key or name itself where there is one."""
+    key = tuple(error.absolute_path)
+    if error.validator == "additionalProperties":
+        extra = sorted(set(error.instance) - set(error.schema.get("properties", {})))
+        return (*key, extra[0]) if extra else key
+    if "propertyNames" in error.schema_path:
+        return (*key, error.instance)
+    return key
 
 
 def load(path: str | Path) -> dict:
     """Read (strictly), validate and resolve a config file (its paths are relative to the working
-    directory)."""
+    directory); a problem is a ConfigError naming the file and the line of its key."""
     config = read_yaml(path)
-    validate(config)
+    try:
+        validate(config)
+    except ConfigError as err:
+        raise ConfigError(located(err, [path]), err.key) from None
     return resolved(config)
+
+
+# --- where a problem is ---------------------------------------------------------------------------
+
+
+def key_line(path: str | Path, key: tuple) -> int | None:
+    """The line (from 1) of ``key``, a config key path, in the YAML file ``path``; None when the file
+    does not hold the whole path (a value given by ``--config``) or cannot be read."""
+    try:
+        node = yaml.compose(Path(path).read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
+        return None
+    line = None
+    for part in key:
+        if isinstance(node, yaml.MappingNode):
+            named = [pair for pair in node.value if isinstance(pair[0], yaml.ScalarNode) and pair[0].value == str(part)]
+            if not named:
+                return None
+            line, node = named[-1][0].start_mark.line + 1, named[-1][1]
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int) and 0 <= part < len(node.value):
+            node = node.value[part]
+            line = node.start_mark.line + 1
+        else:
+            return None
+    return line
+
+
+def located(err: ConfigError, paths: list[str | Path]) -> str:
+    """The message of ``err`` led by the file and line that hold its key (``config.yaml:14: sessions.m1.raw:
+    file not found: ...``): the last of ``paths`` that holds it, as a later config file overrides an earlier
+    one. Unchanged where none does."""
+    message = str(err)
+    for path in reversed(paths):
+        line = key_line(path, err.key) if err.key else None
+        if line is not None:
+            return f"{path}:{line}: {message.removeprefix('config: ')}"
+    return message
 
 
 # --- defaults and settings ------------------------------------------------------------------------
