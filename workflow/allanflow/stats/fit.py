@@ -1058,7 +1058,7 @@ def scaled_chi2_quantile(samples: np.ndarray, q: float) -> float:
     g·χ²_h with the same mean g·h and variance 2·g²·h (Satterthwaite 1946; Box 1954). The
     two moments use every draw, where a high empirical percentile of a few dozen draws rests on the
     largest one or two: with 40 draws, on records where the five-term model holds, the 99th percentile of
-    this fit flags 1.3 % of good fits, the empirical one 2.5 % (``docs/performance.md``).
+    this fit flags 1.5 % of good fits, the empirical one 2.6 % (``benchmarks/gof_false_alarm.py``).
 
     References
     ----------

@@ -16,6 +16,8 @@ References
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 NORMAL_MAD_SCALE = 1.482602218505602  # 1 / Φ⁻¹(3/4): MAD -> standard deviation of normal data
@@ -24,10 +26,7 @@ NORMAL_MAD_SCALE = 1.482602218505602  # 1 / Φ⁻¹(3/4): MAD -> standard deviat
 def median(values: np.ndarray, axis: int | None = None) -> float | np.ndarray:
     """The median: the middle order statistic, or the mean of the two middle ones for an even count.
 
-    The value of :func:`numpy.median`, found by one selection (:func:`numpy.partition` at the upper
-    middle; the lower middle is then the largest value before it). numpy selects two order statistics
-    at once about six times slower than one, and the checks take some 30 medians of a session's
-    hundreds of thousands of samples.
+    :func:`numpy.median`, with NaN rather than a warning for no values.
 
     Parameters
     ----------
@@ -43,18 +42,11 @@ def median(values: np.ndarray, axis: int | None = None) -> float | np.ndarray:
         axis removed. NaN where a value is NaN, and for no values.
     """
     x = np.asarray(values, dtype=np.float64)
-    x = x.reshape(-1) if axis is None else np.moveaxis(x, axis, -1)
-    n = x.shape[-1]
-    if n == 0:
-        middle = np.full(x.shape[:-1], np.nan)
-    else:
-        half = n // 2
-        part = np.partition(x, half, axis=-1)
-        middle = part[..., half]
-        if n % 2 == 0:
-            middle = (part[..., :half].max(axis=-1) + middle) / 2.0
-        middle = np.where(np.isnan(x).any(axis=-1), np.nan, middle)
-    return float(middle) if axis is None else middle
+    if axis is None:
+        return float(np.median(x)) if x.size else math.nan
+    if x.shape[axis] == 0:
+        return np.full(np.delete(x.shape, axis), np.nan)
+    return np.median(x, axis=axis)
 
 
 def mad(values: np.ndarray, centre: float | None = None) -> float:
