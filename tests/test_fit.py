@@ -8,8 +8,18 @@ import numpy as np
 import polars as pl
 import pytest
 from allanflow.stats.allan import allan_deviation
-from allanflow.stats.fit import BIAS_FACTOR, fit_ieee, fit_paper, fit_session, fit_slopes, model_adev
+from allanflow.stats.fit import (
+    BIAS_FACTOR,
+    fit_ieee,
+    fit_paper,
+    fit_session,
+    fit_slopes,
+    model_adev,
+    scaled_chi2_quantile,
+    scaled_chi2_sf,
+)
 from allanflow.stats.simulate import TERMS, NoiseTerms, noise_series, term_series
+from scipy.stats import chi2
 
 RATE = 100.0
 
@@ -164,3 +174,20 @@ def test_white_noise_alone_gives_n_resolved_and_nothing_else():
     others = [terms[t]["identifiable"] for terms in axes for t in ("Q", "B", "K", "R")]
     assert sum(resolved) >= len(axes) - 1, resolved
     assert sum(others) <= 1, others
+
+
+@pytest.mark.parametrize(("scale", "dof"), [(0.5, 3.0), (2.0, 12.0), (1e-3, 40.0)])
+def test_the_goodness_of_fit_threshold_is_the_scaled_chi_squared_of_the_draws(scale, dof):
+    """On draws of g·χ²_h itself, the moment-matched quantile and tail are scipy's to within the
+    sampling error of 20,000 draws (the variance's: about 2 % in h), and each is the other's inverse."""
+    draws = scale * np.random.default_rng(7).chisquare(dof, 20_000)
+    threshold = scaled_chi2_quantile(draws, 0.99)
+    assert threshold == pytest.approx(scale * chi2.ppf(0.99, dof), rel=0.03)
+    assert scaled_chi2_sf(draws, threshold) == pytest.approx(0.01, rel=1e-9)
+    assert scaled_chi2_sf(draws, scale * chi2.ppf(0.5, dof)) == pytest.approx(0.5, abs=0.02)
+
+
+def test_draws_that_do_not_vary_give_their_value_as_threshold():
+    same = np.full(40, 3.0)
+    assert scaled_chi2_quantile(same, 0.99) == 3.0
+    assert scaled_chi2_sf(same, 3.0) == 1.0 and scaled_chi2_sf(same, 3.5) == 0.0

@@ -968,11 +968,11 @@ def write_failed(settings: dict, reason: str, noise_out: str, stage: str = "fit"
 # describe, and the terms of such a fit carry intervals that mean nothing. So: the weighted residual sum
 # of squares of every axis' fit is compared with the distribution the parametric bootstrap gives it
 # (the draws have the points' own chi-squared spread and their correlation across tau); a fit beyond
-# the GOF_QUANTILE percentile of the scaled chi-squared matched to those draws does not describe its curve. Its worst run of same-signed residuals is
-# then excluded (from the shortest tau on when it starts there: a filter's hump), the fit redone, and
-# the test repeated on the kept range. Taus below FILTER_TAU_FACTOR time constants of a low-pass filter
-# the checks found are excluded from the start. What remains a misfit keeps its values, with intervals
-# widened by the Birge ratio (see below).
+# the GOF_QUANTILE percentile of the scaled chi-squared matched to those draws does not describe its
+# curve. Its worst run of same-signed residuals is then excluded (from the shortest tau on when it
+# starts there: a filter's hump), the fit redone, and the test repeated on the kept range. Taus below
+# FILTER_TAU_FACTOR time constants of a low-pass filter the checks found are excluded from the start.
+# What remains a misfit keeps its values, with intervals widened by the Birge ratio (see below).
 
 GOF_QUANTILE = 99.0  # percent, of the scaled chi-squared fitted to the refitted draws
 FILTER_TAU_FACTOR = 10.0
@@ -1067,25 +1067,25 @@ def scaled_chi2_quantile(samples: np.ndarray, q: float) -> float:
     G. E. P. Box, "Some theorems on quadratic forms applied in the study of analysis of variance
     problems, I," Ann. Math. Statist. 25 (1954), 290-302.
     """
-    from scipy.stats import chi2
+    from allanflow.stats.confidence import chi2_quantile
 
     fitted = _scaled_chi2(samples)
     if fitted is None:
         return float(np.max(samples))
     scale, dof = fitted
-    return float(scale * chi2.ppf(q, dof))
+    return float(scale * chi2_quantile(q, dof))
 
 
 def scaled_chi2_sf(samples: np.ndarray, value: float) -> float:
     """P(X ≥ ``value``) for X the scaled chi-squared of :func:`scaled_chi2_quantile` fitted to
     ``samples`` (when they do not vary: 1 at or below their value, else 0)."""
-    from scipy.stats import chi2
+    from scipy.special import gammaincc  # chi2.sf(x, h) = Q(h / 2, x / 2), without scipy.stats' import
 
     fitted = _scaled_chi2(samples)
     if fitted is None:
         return float(value <= np.max(samples))
     scale, dof = fitted
-    return float(chi2.sf(value / scale, dof))
+    return float(gammaincc(dof / 2, value / scale / 2))
 
 
 def residual_run(fit: PointFit) -> tuple[int, int]:
