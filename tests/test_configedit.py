@@ -129,6 +129,27 @@ def test_a_log_its_sensor_cannot_read_is_refused_now(project, text, sensor, mess
     assert config.read_bytes() == before
 
 
+@pytest.mark.parametrize(
+    ("text", "warned"),
+    [
+        (b"time_s,ax,ay,az\n", True),
+        (b"time_s,ax,ay,az\n\n", True),
+        (b"time_s,ax,ay,az\n0,0,0,9.8\n", False),
+        (b"time_s,ax,ay,az\n0,0,0,9.8", False),  # a last line without its line end
+    ],
+)
+def test_a_log_of_a_header_alone_is_added_with_a_warning(project, caplog, text, warned):
+    """A recording not started yet (or cut before its first sample) is taken, as an empty log is, but
+    said: its session would fail."""
+    (project / "raw" / "phone.csv").write_bytes(text)
+    with caplog.at_level("WARNING", logger="allanflow"):
+        assert add_session(project / "config.yaml", "raw/phone.csv", "phone", new_sensor=PHONE) == "phone"
+    notes = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert notes == (
+        ["raw/phone.csv: a header and no data line yet; its session fails unless the log grows"] if warned else []
+    )
+
+
 def test_a_log_that_cannot_be_read_is_one_line(project, monkeypatch):
     (project / "raw" / "phone.csv").write_bytes(b"time_s,ax,ay,az\n0,0,0,9.8\n")
 

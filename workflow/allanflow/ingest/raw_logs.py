@@ -389,18 +389,22 @@ def _noting_a_break(err: IngestError, line: int | None) -> IngestError:
     return IngestError(f"{err}; the gzip stream breaks off at line {line:,}, without its end marker")
 
 
-def check_layout(path: str | Path, sensor: dict) -> None:
+def check_layout(path: str | Path, sensor: dict) -> bool:
     """Raise the IngestError ingest would raise on the file's layout (a header without the configured
     columns, no data line, a binary file...), reading only the first piece, from which ingest takes the
-    layout; a bag is not read."""
+    layout; a bag is not read. Returns whether the file holds a line after its header (True for a bag):
+    a log of a header alone is a recording not started, or cut before its first sample."""
     if sensor.get("format") == "rosbag":
-        return
+        return True
     pieces = read_pieces(path)
     try:
         data, line_ends = next(pieces, (b"", None))
+        store = LineStore(data, line_ends=line_ends)
+        _layout, first, _recognised, _meta = _first_layout(store, sensor, Path(path))
+        written = any(store.raw(i).strip() for i in range(first, len(store)))  # stops at the first one
+        return written or next(pieces, None) is not None
     finally:
         pieces.close()
-    _first_layout(LineStore(data, line_ends=line_ends), sensor, Path(path))
 
 
 # the first bytes of files taken for a log by mistake, and what to do instead; tested on the text as read

@@ -256,7 +256,10 @@ def add_session(
 def _check_log(base_dir: Path, raw: str, sensor: dict) -> None:
     """The log (``raw``, as the config names it) read as ingest reads its first lines: a header without
     the columns named, or a file of another format, is refused now rather than as a failed session
-    after the run."""
+    after the run; a header without data lines is taken with a warning (a recording may be about to
+    write them)."""
+    import logging
+
     from allanflow.ingest.lines import IngestError
     from allanflow.ingest.raw_logs import check_layout
 
@@ -264,7 +267,10 @@ def _check_log(base_dir: Path, raw: str, sensor: dict) -> None:
     if path.is_file() and path.stat().st_size == 0:  # a log about to be written
         return
     try:
-        check_layout(path, sensor)
+        if not check_layout(path, sensor):
+            logging.getLogger("allanflow").warning(
+                "%s: a header and no data line yet; its session fails unless the log grows", raw
+            )
     except IngestError as err:
         message = str(err)
         if message.startswith(str(path)):
