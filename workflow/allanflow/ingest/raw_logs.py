@@ -389,20 +389,26 @@ def _noting_a_break(err: IngestError, line: int | None) -> IngestError:
     return IngestError(f"{err}; the gzip stream breaks off at line {line:,}, without its end marker")
 
 
-def check_layout(path: str | Path, sensor: dict) -> bool:
+def check_layout(path: str | Path, sensor: dict) -> list[str]:
     """Raise the IngestError ingest would raise on the file's layout (a header without the configured
     columns, no data line, a binary file...), reading only the first piece, from which ingest takes the
-    layout; a bag is not read. Returns whether the file holds a line after its header (True for a bag):
-    a log of a header alone is a recording not started, or cut before its first sample."""
+    layout; a bag is not read. Returns what ingest would warn of that the first piece shows: a header
+    and no data line (a recording not started, or cut before its first sample), a gzip stream that
+    breaks off."""
     if sensor.get("format") == "rosbag":
-        return True
+        return []
     pieces = read_pieces(path)
     try:
         data, line_ends = next(pieces, (b"", None))
         store = LineStore(data, line_ends=line_ends)
         _layout, first, _recognised, _meta = _first_layout(store, sensor, Path(path))
-        written = any(store.raw(i).strip() for i in range(first, len(store)))  # stops at the first one
-        return written or next(pieces, None) is not None
+        last = len(store)
+        if last and store.raw(last - 1).startswith(TRUNCATED):
+            return [f"the gzip stream breaks off at line {last:,} without its end marker: the lines before it are read"]
+        written = any(store.raw(i).strip() for i in range(first, last))  # stops at the first one
+        if not written and next(pieces, None) is None:
+            return ["a header and no data line yet; its session fails unless the log grows"]
+        return []
     finally:
         pieces.close()
 

@@ -256,8 +256,8 @@ def add_session(
 def _check_log(base_dir: Path, raw: str, sensor: dict) -> None:
     """The log (``raw``, as the config names it) read as ingest reads its first lines: a header without
     the columns named, or a file of another format, is refused now rather than as a failed session
-    after the run; a header without data lines is taken with a warning (a recording may be about to
-    write them)."""
+    after the run; a header without data lines (a recording may be about to write them) or a gzip
+    stream that breaks off is taken with a warning."""
     import logging
 
     from allanflow.ingest.lines import IngestError
@@ -267,10 +267,8 @@ def _check_log(base_dir: Path, raw: str, sensor: dict) -> None:
     if path.is_file() and path.stat().st_size == 0:  # a log about to be written
         return
     try:
-        if not check_layout(path, sensor):
-            logging.getLogger("allanflow").warning(
-                "%s: a header and no data line yet; its session fails unless the log grows", raw
-            )
+        for note in check_layout(path, sensor):
+            logging.getLogger("allanflow").warning("%s: %s", raw, note)
     except IngestError as err:
         message = str(err)
         if message.startswith(str(path)):
