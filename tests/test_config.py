@@ -194,6 +194,33 @@ def test_the_line_is_that_of_the_last_file_holding_the_key(repo, tmp_path, monke
     assert str(err.value).startswith("config: sessions.s1.warmup")
 
 
+@pytest.mark.parametrize(
+    "command_line",
+    [{"sessions": {"s1": {"raw": "raw/missing.log"}}}, {"sessions": {"s1": "x"}}, {"sessions": "x"}],
+)
+def test_a_key_the_command_line_sets_names_no_file_line(repo, tmp_path, monkeypatch, command_line):
+    """--config overrides every file: a key it sets (or a key path it replaces) is not where the file
+    holds it, so no file line is named."""
+    monkeypatch.chdir(repo)
+    path = tmp_path / "config.yaml"
+    path.write_text(PROJECT)
+    with pytest.raises(ConfigError) as err:
+        validate(broken(["sessions", "s1", "raw"], "raw/missing.log"))
+    assert located(err.value, [path], command_line) == str(err.value)
+    assert located(err.value, [path], {"qc": {"gap_factor": 2}}).startswith(f"{path}:8: sessions.s1.raw")
+
+
+def test_a_merge_key_on_the_path_names_no_file_line(repo, tmp_path, monkeypatch):
+    """`<<:` may bring the key in from elsewhere: its line in this file, or an earlier one, is unknown."""
+    monkeypatch.chdir(repo)
+    first, second = tmp_path / "config.yaml", tmp_path / "bench.yaml"
+    first.write_text(PROJECT)
+    second.write_text("base: &base {raw: raw/missing.log}\nsessions:\n  s1:\n    <<: *base\n")
+    with pytest.raises(ConfigError) as err:
+        validate(broken(["sessions", "s1", "raw"], "raw/missing.log"))
+    assert located(err.value, [first, second]) == str(err.value)
+
+
 def test_defaults_come_from_the_schema_and_each_stage_gets_its_slice(repo, monkeypatch):
     monkeypatch.chdir(repo)
     config = resolved(GOOD)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import shutil
 import subprocess
 import sys
@@ -151,14 +152,24 @@ def test_a_log_of_a_header_alone_is_added_with_a_warning(project, caplog, text, 
 
 
 def test_a_gzip_log_cut_short_is_added_with_a_warning_naming_the_line(project, caplog):
-    import gzip
-
     whole = gzip.compress(b"time_s,ax,ay,az\n" + b"".join(b"%d,0,0,9.8\n" % i for i in range(2000)))
     (project / "raw" / "phone.csv.gz").write_bytes(whole[: len(whole) // 2])  # no end marker, no CRC
     with caplog.at_level("WARNING", logger="allanflow"):
         add_session(project / "config.yaml", "raw/phone.csv.gz", "phone", new_sensor=PHONE)
     (note,) = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
     assert note.startswith("raw/phone.csv.gz: the gzip stream breaks off at line ") and "the lines before it" in note
+
+
+def test_a_gzip_log_cut_before_its_first_sample_says_both(project, caplog):
+    whole = gzip.compress(b"time_s,ax,ay,az\n0,0,0,9.8\n")
+    (project / "raw" / "phone.csv.gz").write_bytes(whole[:-12])  # the data line cut, no end marker
+    with caplog.at_level("WARNING", logger="allanflow"):
+        add_session(project / "config.yaml", "raw/phone.csv.gz", "phone", new_sensor=PHONE)
+    notes = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert [n.split(";")[0].split(" without")[0] for n in notes] == [
+        "raw/phone.csv.gz: the gzip stream breaks off at line 2",
+        "raw/phone.csv.gz: a header and no data line yet",
+    ]
 
 
 def test_a_log_that_cannot_be_read_is_one_line(project, monkeypatch):

@@ -27,9 +27,8 @@ try:
     validate(config)
 except ConfigError as err:
     # one line naming the file, line and key, and no traceback: this is the user's input, not a bug
-    print(
-        located(err, ["config.yaml", *workflow.overwrite_configfiles]), file=sys.stderr
-    )
+    files = ["config.yaml", *workflow.overwrite_configfiles]
+    print(located(err, files, workflow.config_settings.config), file=sys.stderr)
     sys.exit(1)
 
 

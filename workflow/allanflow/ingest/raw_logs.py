@@ -402,13 +402,16 @@ def check_layout(path: str | Path, sensor: dict) -> list[str]:
         data, line_ends = next(pieces, (b"", None))
         store = LineStore(data, line_ends=line_ends)
         _layout, first, _recognised, _meta = _first_layout(store, sensor, Path(path))
-        last = len(store)
+        notes, last = [], len(store)
         if last and store.raw(last - 1).startswith(TRUNCATED):
-            return [f"the gzip stream breaks off at line {last:,} without its end marker: the lines before it are read"]
+            notes.append(
+                f"the gzip stream breaks off at line {last:,} without its end marker: the lines before it are read"
+            )
+            last -= 1  # that line is rejected
         written = any(store.raw(i).strip() for i in range(first, last))  # stops at the first one
         if not written and next(pieces, None) is None:
-            return ["a header and no data line yet; its session fails unless the log grows"]
-        return []
+            notes.append("a header and no data line yet; its session fails unless the log grows")
+        return notes
     finally:
         pieces.close()
 

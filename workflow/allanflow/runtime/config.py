@@ -15,6 +15,7 @@ import math
 import os
 import re
 import stat
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 
@@ -351,9 +352,13 @@ def load(path: str | Path) -> dict:
 # --- where a problem is ---------------------------------------------------------------------------
 
 
+MERGE_TAG = "tag:yaml.org,2002:merge"  # a mapping's `<<:` key
+
+
 def key_line(path: str | Path, key: tuple) -> int | None:
     """The line (from 1) of ``key``, a config key path, in the YAML file ``path``; None when the file
-    does not hold the whole path (a value given by ``--config``) or cannot be read."""
+    does not hold the whole path or cannot be read; 0 when a merge key (``<<:``) on the path may bring
+    it in, so that the file's line cannot be told."""
     try:
         node = yaml.compose(Path(path).read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
     except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
@@ -361,6 +366,8 @@ def key_line(path: str | Path, key: tuple) -> int | None:
     line = None
     for part in key:
         if isinstance(node, yaml.MappingNode):
+            if any(pair[0].tag == MERGE_TAG for pair in node.value):
+                return 0
             named = [pair for pair in node.value if isinstance(pair[0], yaml.ScalarNode) and pair[0].value == str(part)]
             if not named:
                 return None
@@ -373,13 +380,29 @@ def key_line(path: str | Path, key: tuple) -> int | None:
     return line
 
 
-def located(err: ConfigError, paths: list[str | Path]) -> str:
+def _sets(values: Mapping, key: tuple) -> bool:
+    """Whether the mapping ``values`` (``--config``'s) sets ``key`` or a key path it lies under."""
+    for part in key:
+        if not isinstance(values, Mapping) or part not in values:
+            return False
+        values = values[part]
+        if not isinstance(values, Mapping):
+            return True
+    return True
+
+
+def located(err: ConfigError, paths: list[str | Path], command_line: Mapping | None = None) -> str:
     """The message of ``err`` led by the file and line that hold its key (``config.yaml:14: sessions.m1.raw:
     file not found: ...``): the last of ``paths`` that holds it, as a later config file overrides an earlier
-    one. Unchanged where none does."""
+    one. Unchanged where none does, where the key comes from ``command_line`` (the ``--config`` values,
+    which override every file) or where a merge key makes its line unknown."""
     message = str(err)
+    if not err.key or _sets(command_line or {}, err.key):
+        return message
     for path in reversed(paths):
-        line = key_line(path, err.key) if err.key else None
+        line = key_line(path, err.key)
+        if line == 0:
+            return message
         if line is not None:
             return f"{path}:{line}: {message.removeprefix('config: ')}"
     return message
