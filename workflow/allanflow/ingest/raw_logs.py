@@ -378,8 +378,13 @@ def _first_layout(store: LineStore, sensor: dict, path: Path) -> tuple[Layout, i
     try:
         return _layout(store, sensor, path)
     except IngestError as err:
-        last = len(store)
-        raise _noting_a_break(err, last if last and store.raw(last - 1).startswith(TRUNCATED) else None) from None
+        raise _noting_a_break(err, _break_line(store)) from None
+
+
+def _break_line(store: LineStore) -> int | None:
+    """The line (from 1) where a gzip stream broke off within ``store``: its last, the TRUNCATED marker."""
+    last = len(store)
+    return last if last and store.raw(last - 1).startswith(TRUNCATED) else None
 
 
 def _noting_a_break(err: IngestError, line: int | None) -> IngestError:
@@ -402,10 +407,10 @@ def check_layout(path: str | Path, sensor: dict) -> list[str]:
         data, line_ends = next(pieces, (b"", None))
         store = LineStore(data, line_ends=line_ends)
         _layout, first, _recognised, _meta = _first_layout(store, sensor, Path(path))
-        notes, last = [], len(store)
-        if last and store.raw(last - 1).startswith(TRUNCATED):
+        notes, last, broken = [], len(store), _break_line(store)
+        if broken is not None:
             notes.append(
-                f"the gzip stream breaks off at line {last:,} without its end marker: the lines before it are read"
+                f"the gzip stream breaks off at line {broken:,} without its end marker: the lines before it are read"
             )
             last -= 1  # that line is rejected
         written = any(store.raw(i).strip() for i in range(first, last))  # stops at the first one
