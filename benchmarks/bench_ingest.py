@@ -244,8 +244,10 @@ def command_run(path: Path, sensor: dict, tag: str, workflow: Path | None, sink:
     env = os.environ | ({"PYTHONPATH": str(workflow)} if workflow else {})
     env.pop("ALLANFLOW_WORKER", None)
     settings = json.dumps({"sensor": sensor, "session": "bench"})
-    samples = f"{path}.{tag}.parquet"
-    args = ["ingest", "--raw", str(path), "--settings", settings, "--samples", samples, "--rejects", f"{path}.r.csv"]
+    samples, rejects = f"{path}.{tag}.parquet", f"{path}.r.csv"
+    for output in (samples, rejects):  # as Snakemake removes a job's outputs before it runs: on ext4 a
+        Path(output).unlink(missing_ok=True)  # rename over a file flushes the new one (auto_da_alloc)
+    args = ["ingest", "--raw", str(path), "--settings", settings, "--samples", samples, "--rejects", rejects]
     started = time.perf_counter()
     done = subprocess.run(
         ["/usr/bin/time", "-f", "%M %U %S", sys.executable, "-c", COMMAND, *args],

@@ -431,22 +431,26 @@ def test_a_failed_parquet_write_leaves_no_partial_file(tmp_path, monkeypatch, ch
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.log"]
 
 
-@pytest.mark.parametrize("dictionary_rows", [10, 10_000])
-def test_long_records_write_times_and_line_numbers_without_a_dictionary(tmp_path, monkeypatch, dictionary_rows):
+@pytest.mark.parametrize("dictionary_values", [5, 1 << 15])
+def test_samples_parquet_has_a_dictionary_only_for_the_columns_whose_values_repeat(
+    tmp_path, monkeypatch, dictionary_values
+):
     import pyarrow.parquet as pq
     from allanflow.files import read_table
     from allanflow.ingest.raw_logs import run
 
-    path = write(tmp_path, "s.log", "\n".join([HEADER, *mpu_rows(400)]) + "\n")
-    monkeypatch.setattr("allanflow.ingest.raw_logs.DICTIONARY_ROWS", dictionary_rows)
+    path = write(tmp_path, "s.log", "\n".join([HEADER, *mpu_rows(400)]) + "\n")  # ax: 7 values, ay: 1
+    monkeypatch.setattr("allanflow.ingest.raw_logs.DICTIONARY_VALUES", dictionary_values)
     run(str(path), {"sensor": MPU, "session": "s"}, str(tmp_path / "s.parquet"), str(tmp_path / "r.csv"))
     table, _ = read_table(tmp_path / "s.parquet")
     assert table.equals(ingest(path, MPU).samples)
     group = pq.ParquetFile(tmp_path / "s.parquet").metadata.row_group(0)
     encodings = {group.column(i).path_in_schema: group.column(i).encodings for i in range(group.num_columns)}
-    long = dictionary_rows < 400
-    assert ("BYTE_STREAM_SPLIT" in encodings["t"]) is long and ("DELTA_BINARY_PACKED" in encodings["line"]) is long
-    assert "RLE_DICTIONARY" in encodings["ax"] and ("RLE_DICTIONARY" in encodings["t"]) is not long
+    assert "BYTE_STREAM_SPLIT" in encodings["t"] and "DELTA_BINARY_PACKED" in encodings["line"]  # 400 values
+    assert "RLE_DICTIONARY" not in encodings["t"] + encodings["line"]
+    assert "RLE_DICTIONARY" in encodings["ay"]
+    assert ("RLE_DICTIONARY" in encodings["ax"]) is (dictionary_values >= 7)
+    assert ("BYTE_STREAM_SPLIT" in encodings["ax"]) is (dictionary_values < 7)
 
 
 def json_roundtrip(data: dict) -> dict:

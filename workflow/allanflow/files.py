@@ -21,7 +21,7 @@ from allanflow.contracts import read_json, write_json  # noqa: F401 - the stages
 
 META_KEY = b"allanflow"
 ROW_GROUP_ROWS = 1_000_000
-MIN_GROUP_ROWS = ROW_GROUP_ROWS // 2  # a table's frames are gathered into row groups of at least this
+MIN_GROUP_ROWS = ROW_GROUP_ROWS // 4  # a table's frames are gathered into row groups of at least this
 GROUPS_PER_READ = 8  # row groups decoded together when a column is read into one array
 BATCH_ROWS = 4 * ROW_GROUP_ROWS  # rows per frame of ColumnTable.batches (a schema check holds one)
 PARQUET_OPTIONS = {"compression": "zstd", "compression_level": 1}  # as small as level 3 here, faster
@@ -63,7 +63,7 @@ class TableWriter:
     """
 
     def __init__(self, path: str | Path, options=None) -> None:
-        """``options``: a function of the first row group (an Arrow table) giving writer options that
+        """``options``: a function of the first row group (a DataFrame) giving writer options that
         differ from PARQUET_OPTIONS (a column's encoding), for a writer that knows its columns."""
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
@@ -80,17 +80,17 @@ class TableWriter:
             self._failing_aborts(self._write_gathered)
 
     def _write_gathered(self) -> None:
-        tables = [_as_arrow(frame) for frame in self.gathered]
-        self.gathered = []
-        if self.schema is None:
+        frames, self.gathered = self.gathered, []
+        tables = [_as_arrow(frame) for frame in frames]
+        if self.writer is None:
             self.schema = tables[0].schema
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            first = pl.concat(frames, how="diagonal_relaxed", rechunk=False) if self.options else None
+            options = PARQUET_OPTIONS | (self.options(first) if self.options else {})
+            self.writer = pq.ParquetWriter(str(self.partial), self.schema, **options)
         # a cast only where needed: it imports pyarrow.compute
         tables = [t if t.schema.equals(self.schema) else t.cast(self.schema) for t in tables]
         arrow = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
-        if self.writer is None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            options = PARQUET_OPTIONS | (self.options(arrow) if self.options else {})
-            self.writer = pq.ParquetWriter(str(self.partial), self.schema, **options)
         self._wait()
         groups = max(-(-arrow.num_rows // ROW_GROUP_ROWS), 1)  # of equal size: none under MIN_GROUP_ROWS
         self.pending = self.pool.submit(self.writer.write_table, arrow, max(-(-arrow.num_rows // groups), 1))

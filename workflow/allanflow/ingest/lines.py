@@ -35,7 +35,7 @@ HEAD_BYTES = 1 << 20
 TAIL_LINES = 100  # lines near the end of a chunk found by searching back
 
 
-CHUNK_BYTES = 8 << 20  # bytes of text per chunk: enough for polars to use both cores, and small enough
+CHUNK_BYTES = 16 << 20  # bytes of text per chunk: enough for polars to use both cores, and small enough
 # for the buffers of one chunk to be reused for the next (glibc maps a block above 32 MB afresh each time)
 CHUNK_LINES = 1 << 20  # lines per chunk at most: a chunk's per-line bookkeeping stays bounded
 READ_BYTES = 1 << 20  # bytes read at a time (at most the line limit, so a long line is seen growing)
@@ -860,7 +860,7 @@ def _fields_frame(
         schema["t"] = pl.Int64  # exact; the float comes after the origin is taken off
     # the first field's text is read for a stamp or a prefix, or to find comment lines ('#' first), when
     # the piece holds a '#' at all (read as text it costs polars a quarter of its parse)
-    first_text = bool(stamp or fast.literal) or count_byte(store.data, ord("#"), store.start(first)) > 0
+    first_text = bool(stamp or fast.literal) or store.data.find(b"#", store.start(first)) >= 0
     wanted = {*role_of, n_fields - 1, n_fields} | ({0} if first_text else set())
     try:
         frame = _read_delimited(

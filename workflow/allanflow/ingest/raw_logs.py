@@ -746,21 +746,26 @@ def empty_samples() -> pl.DataFrame:
     )
 
 
-# A float64 or int64 column chunk of more distinct values than this overflows the Parquet writer's 1 MB
-# dictionary page, and the writer falls back to plain pages after hashing that many values.
-DICTIONARY_ROWS = (1 << 20) // 8
-UNIQUE_COLUMNS = {"t": "BYTE_STREAM_SPLIT", "line": "DELTA_BINARY_PACKED"}  # never a repeated value
+# A column is dictionary-encoded where its values repeat, as a quantized sensor's do: at most half as many
+# distinct values as rows, and at most DICTIONARY_VALUES. Past that the dictionary's hash table outgrows
+# the processor's cache and costs the writer twice the time of a byte-stream split (float text of a
+# noise finer than its steps; docs/performance.md), and past 131,072 float64 values (1 MB) it overflows
+# the dictionary page: the writer falls back to plain pages after hashing them all.
+DICTIONARY_VALUES = 1 << 15
 
 
-def sample_encodings(first) -> dict:
-    """Writer options of samples.parquet, from its first row group (an Arrow table): ``t`` and ``line``
-    never repeat a value, so where their row groups overflow the dictionary page they skip the
-    dictionary attempt, in the encodings made for such columns (byte-stream split for the times, delta
-    for the line numbers); smaller records keep the default dictionary, and so their files' bytes."""
-    if first.num_rows <= DICTIONARY_ROWS:
-        return {}
-    unique = {name: encoding for name, encoding in UNIQUE_COLUMNS.items() if name in first.column_names}
-    return {"use_dictionary": [c for c in first.column_names if c not in unique], "column_encoding": unique}
+def sample_encodings(first: pl.DataFrame) -> dict:
+    """Writer options of samples.parquet, from its first row group: a dictionary for the columns whose
+    values repeat, else the encodings made for values that do not (byte-stream split for floats, such as
+    the times; delta for integers, the line numbers)."""
+    distinct = first.select(pl.all().approx_n_unique()).row(0, named=True)  # HyperLogLog: a few % off
+    repeat = [name for name, n in distinct.items() if n <= min(DICTIONARY_VALUES, first.height / 2)]
+    unique = {
+        name: "DELTA_BINARY_PACKED" if first.schema[name].is_integer() else "BYTE_STREAM_SPLIT"
+        for name in first.columns
+        if name not in repeat
+    }
+    return {"use_dictionary": repeat, "column_encoding": unique}
 
 
 def run(raw: str, settings: dict, samples_out: str, rejects_out: str) -> dict:

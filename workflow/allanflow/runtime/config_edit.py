@@ -195,7 +195,7 @@ def add_session(
     options
         More keys of the session (``rostopic``, ``min_kept_s``).
     check_log
-        Read the log's first piece (8 MB) as ingest reads it (a log not written yet, empty, is not read).
+        Read the log's first piece (16 MB) as ingest reads it (a log not written yet, empty, is not read).
 
     Returns
     -------
