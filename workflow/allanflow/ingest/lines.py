@@ -916,7 +916,7 @@ def _rows_of_other_field_counts(
     last column as missing). One count of the chunk's delimiters tells whether there is any; only then
     are they counted line by line."""
     start = store.start(first)
-    in_others = sum(raw.count(delimiter) for raw in store.raws(np.flatnonzero(~ok) + first))
+    in_others = b"".join(store.raws(np.flatnonzero(~ok) + first)).count(delimiter)
     if count_byte(store.data, delimiter, start) - in_others == expected * int(ok.sum()):
         return np.zeros(ok.size, dtype=bool)
     per_line = np.bincount(

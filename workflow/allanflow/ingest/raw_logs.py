@@ -578,11 +578,12 @@ class _Assembler:
 
     def _emit_rejects(self, store: LineStore, lines: np.ndarray, reasons: list[str]) -> None:
         """The chunk's rejects as frames of REJECT_BATCH rows, their text taken from the chunk."""
-        self.n_too_long += sum(reason.startswith(TOO_LONG_PREFIX) for reason in reasons)
-        self.truncated_at = next(
-            (int(n) + self.lines_before for n, r in zip(lines, reasons) if r.startswith(TRUNCATED_PREFIX)),
-            self.truncated_at,
-        )
+        if any(r.startswith((TOO_LONG_PREFIX, TRUNCATED_PREFIX)) for r in set(reasons)):  # the few distinct
+            self.n_too_long += sum(reason.startswith(TOO_LONG_PREFIX) for reason in reasons)
+            self.truncated_at = next(
+                (int(n) + self.lines_before for n, r in zip(lines, reasons) if r.startswith(TRUNCATED_PREFIX)),
+                self.truncated_at,
+            )
         for at in range(0, lines.size, REJECT_BATCH):
             part = lines[at : at + REJECT_BATCH]
             texts = _reject_texts(store, part - 1)
