@@ -6,6 +6,7 @@ import gzip
 import zlib
 
 import numpy as np
+import polars as pl
 import pytest
 from allanflow.ingest.raw_logs import IngestError, ingest
 from allanflow.stats.simulate import PROFILES, simulate_session
@@ -451,6 +452,18 @@ def test_samples_parquet_has_a_dictionary_only_for_the_columns_whose_values_repe
     assert "RLE_DICTIONARY" in encodings["ay"]
     assert ("RLE_DICTIONARY" in encodings["ax"]) is (dictionary_values >= 7)
     assert ("BYTE_STREAM_SPLIT" in encodings["ax"]) is (dictionary_values < 7)
+
+
+def test_sample_encodings_split_floats_and_delta_integers_and_leave_other_types_plain():
+    from allanflow.ingest.raw_logs import sample_encodings
+
+    frame = pl.DataFrame(
+        {"t": [0.0, 0.01, 0.02], "ax": [1.0, 1.0, 1.0], "flag": [True, False, True], "line": [1, 2, 3]}
+    )
+    assert sample_encodings(frame) == {
+        "use_dictionary": ["ax"],
+        "column_encoding": {"t": "BYTE_STREAM_SPLIT", "line": "DELTA_BINARY_PACKED"},
+    }
 
 
 def json_roundtrip(data: dict) -> dict:

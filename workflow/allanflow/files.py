@@ -57,14 +57,15 @@ class TableWriter:
 
     Frames are gathered into row groups of MIN_GROUP_ROWS to ROW_GROUP_ROWS rows (the last may be
     shorter), so the row groups do not shrink with the frames the writer is fed (ingest hands
-    over each piece of the file as it is read): each holds a dictionary per column, and small ones make
-    a larger file. Each group is encoded on a background thread (pyarrow releases the GIL) while the
-    caller prepares the next; at most one group waits, so memory stays at two groups.
+    over each piece of the file as it is read): a dictionary-encoded column holds a dictionary in each,
+    and small ones make a larger file. Each group is encoded on a background thread (pyarrow releases
+    the GIL) while the caller prepares the next; at most one group waits, so memory stays at two groups.
     """
 
     def __init__(self, path: str | Path, options=None) -> None:
-        """``options``: a function of the first row group (a DataFrame) giving writer options that
-        differ from PARQUET_OPTIONS (a column's encoding), for a writer that knows its columns."""
+        """``options``: a function of the first frames gathered (a DataFrame of at least MIN_GROUP_ROWS
+        rows, or the whole table when shorter) giving writer options that differ from PARQUET_OPTIONS (a
+        column's encoding), for a writer that knows its columns."""
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         self.options = options

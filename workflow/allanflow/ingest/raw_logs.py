@@ -749,23 +749,24 @@ def empty_samples() -> pl.DataFrame:
 
 # A column is dictionary-encoded where its values repeat, as a quantized sensor's do: at most half as many
 # distinct values as rows, and at most DICTIONARY_VALUES. Past that the dictionary's hash table outgrows
-# the processor's cache and costs the writer twice the time of a byte-stream split (float text of a
-# noise finer than its steps; docs/performance.md), and past 131,072 float64 values (1 MB) it overflows
-# the dictionary page: the writer falls back to plain pages after hashing them all.
+# the processor's cache and costs the writer twice the time of a byte-stream split (float text with more
+# distinct values than a quantized sensor prints; docs/performance.md), and past 131,072 float64 values
+# (1 MB) it overflows the dictionary page: the writer falls back to plain pages after hashing them all.
 DICTIONARY_VALUES = 1 << 15
 
 
 def sample_encodings(first: pl.DataFrame) -> dict:
     """Writer options of samples.parquet, from its first row group: a dictionary for the columns whose
     values repeat, else the encodings made for values that do not (byte-stream split for floats, such as
-    the times; delta for integers, the line numbers)."""
+    the times; delta for integers, the line numbers; the plain encoding for any other type)."""
     distinct = first.select(pl.all().approx_n_unique()).row(0, named=True)  # HyperLogLog: a few % off
     repeat = [name for name, n in distinct.items() if n <= min(DICTIONARY_VALUES, first.height / 2)]
-    unique = {
-        name: "DELTA_BINARY_PACKED" if first.schema[name].is_integer() else "BYTE_STREAM_SPLIT"
-        for name in first.columns
-        if name not in repeat
-    }
+    unique = {}
+    for name, dtype in first.schema.items():
+        if name not in repeat and dtype.is_float():
+            unique[name] = "BYTE_STREAM_SPLIT"
+        elif name not in repeat and dtype.is_integer():
+            unique[name] = "DELTA_BINARY_PACKED"
     return {"use_dictionary": repeat, "column_encoding": unique}
 
 
