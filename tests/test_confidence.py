@@ -6,7 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
-from allanflow.stats.confidence import chi2_bounds, chi2_quantile
+from allanflow.stats.confidence import chi2_bounds, chi2_quantile, chi2_sf
 from scipy import stats
 
 
@@ -14,6 +14,12 @@ from scipy import stats
 def test_the_chi2_quantile_is_scipys_to_1e_12(q):
     df = np.array([0.5, 1.0, 2.5, 10.0, 123.4, 1e4])
     np.testing.assert_allclose(chi2_quantile(q, df), stats.chi2.ppf(q, df), rtol=1e-12)
+
+
+@pytest.mark.parametrize("df", [0.5, 1.0, 2.5, 10.0, 123.4, 1e4])
+def test_the_chi2_tail_is_scipys_to_1e_12(df):
+    for x in stats.chi2.ppf([1e-6, 0.025, 0.5, 0.975, 1 - 1e-9], df):
+        assert chi2_sf(x, df) == pytest.approx(stats.chi2.sf(x, df), rel=1e-12)
 
 
 def test_the_bounds_are_nist_sp1065_eq_45():

@@ -86,8 +86,9 @@ class TableWriter:
         if self.writer is None:
             self.schema = tables[0].schema
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            first = pl.concat(frames, how="diagonal_relaxed", rechunk=False) if self.options else None
-            options = PARQUET_OPTIONS | (self.options(first) if self.options else {})
+            options = dict(PARQUET_OPTIONS)
+            if self.options:
+                options |= self.options(pl.concat(frames, how="diagonal_relaxed", rechunk=False))
             self.writer = pq.ParquetWriter(str(self.partial), self.schema, **options)
         # a cast only where needed: it imports pyarrow.compute
         tables = [t if t.schema.equals(self.schema) else t.cast(self.schema) for t in tables]

@@ -763,9 +763,11 @@ def sample_encodings(first: pl.DataFrame) -> dict:
     repeat = [name for name, n in distinct.items() if n <= min(DICTIONARY_VALUES, first.height / 2)]
     unique = {}
     for name, dtype in first.schema.items():
-        if name not in repeat and dtype.is_float():
+        if name in repeat:
+            continue
+        if dtype.is_float():
             unique[name] = "BYTE_STREAM_SPLIT"
-        elif name not in repeat and dtype.is_integer():
+        elif dtype.is_integer():
             unique[name] = "DELTA_BINARY_PACKED"
     return {"use_dictionary": repeat, "column_encoding": unique}
 

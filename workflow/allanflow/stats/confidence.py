@@ -409,6 +409,24 @@ def chi2_quantile(q: float, df: np.ndarray) -> np.ndarray:
     return 2.0 * special.gammaincinv(np.asarray(df, dtype=np.float64) / 2.0, q)
 
 
+def chi2_sf(x: float, df: float) -> float:
+    """P(X ≥ ``x``) for X chi-squared with ``df`` degrees of freedom (what scipy.stats.chi2.sf computes).
+
+    Parameters
+    ----------
+    x : float
+        The value.
+    df : float
+        Degrees of freedom.
+
+    Returns
+    -------
+    float
+        Q(df / 2, x / 2), Q the regularised upper incomplete gamma function.
+    """
+    return float(special.gammaincc(df / 2.0, x / 2.0))
+
+
 # --- Theo1 -----------------------------------------------------------------------------------------
 
 # Nominal Theo1 variance bias AVAR/Theo1 per noise type (Howe & Peppler 2003), from white PM to

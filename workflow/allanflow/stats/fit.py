@@ -1079,13 +1079,13 @@ def scaled_chi2_quantile(samples: np.ndarray, q: float) -> float:
 def scaled_chi2_sf(samples: np.ndarray, value: float) -> float:
     """P(X ≥ ``value``) for X the scaled chi-squared of :func:`scaled_chi2_quantile` fitted to
     ``samples`` (when they do not vary: 1 at or below their value, else 0)."""
-    from scipy.special import gammaincc  # chi2.sf(x, h) = Q(h / 2, x / 2), without scipy.stats' import
+    from allanflow.stats.confidence import chi2_sf
 
     fitted = _scaled_chi2(samples)
     if fitted is None:
         return float(value <= np.max(samples))
     scale, dof = fitted
-    return float(gammaincc(dof / 2, value / scale / 2))
+    return chi2_sf(value / scale, dof)
 
 
 def residual_run(fit: PointFit) -> tuple[int, int]:
