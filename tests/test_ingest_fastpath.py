@@ -75,36 +75,6 @@ def test_a_first_line_of_mixed_separators_is_read_line_by_line():
     assert parse_table(store, 0, NUMBERS).lines.tolist() == [1]
 
 
-@pytest.mark.parametrize("n_floats", [1, 3, 40])
-def test_integers_on_the_first_line_then_other_numbers_read_as_one_by_one(n_floats):
-    """A column read as integers (its first value is one) holds the same values, and the lines where it
-    holds other numbers too: a few are judged one by one, many make the piece read again as floats."""
-    ints = numbers_rows(3)
-    first = " ".join(["1000", *[str(k) for k in range(6)]])
-    floats = [f"{1100 + 10 * i} 1.5 -2e3 {i}.25 0 0 0" for i in range(n_floats)]
-    agree(NUMBERS, [first], [*ints, *floats, *ints])
-
-
-def test_integers_then_floats_in_most_lines_are_not_read_one_by_one(monkeypatch):
-    """More than 1/16 of the lines holding other numbers where the first holds integers: read as floats,
-    in one go."""
-    rows = [" ".join(["1000", *[str(k) for k in range(6)]])] + [f"{1010 + 10 * i} 1.5 -2 3 4 5 6" for i in range(30)]
-    monkeypatch.setattr("allanflow.ingest.lines.classify", None)  # any line by line reading would fail
-    parsed = parse_table(LineStore("\n".join(rows).encode()), 0, NUMBERS)
-    assert parsed.lines.tolist() == list(range(1, 32))
-    assert np.asarray(parsed.cols["ax"]).tolist() == [0.0] + [1.5] * 30  # as printed: the factor comes after
-
-
-@pytest.mark.parametrize(
-    "last", ["a/g:", "a/g:\t1", "a/g:\t1\t2\t3\t4\t5\t6", "a/g\t1\t2\t3\t4\t5\t6", "\ta/g:\t1\t2\t3\t4\t5\t6"]
-)
-def test_a_prefixed_line_at_the_end_of_a_piece_is_read_as_one_by_one(last):
-    """The prefix is found in each line's first bytes, 8 at a time; a line closer than that to the end of
-    the piece is judged as the others."""
-    agree(I2CDEVLIB, i2cdevlib_rows(3), [last])
-    agree(I2CDEVLIB, i2cdevlib_rows(3), [last, *i2cdevlib_rows(2)])
-
-
 MPU_HEADER = "sample,time_ms,dt_ms,ax_raw,ay_raw,az_raw,temp_raw,gx_raw,gy_raw,gz_raw"
 MPU_NAMES = MPU_HEADER.split(",")
 STAMPED_CSV = Layout(

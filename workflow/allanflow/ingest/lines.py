@@ -868,14 +868,32 @@ def _fields_frame(
         return None
     first_role = role_of.pop(0, None) if stamp else None  # parsed from the first field's text
     names = [role_of.get(j, f"f{j}") for j in range(n_fields)]
-    # the first field's text is read for a stamp, or to find comment lines ('#' first) when the piece
-    # holds a '#' at all (read as text it costs polars a quarter of its parse); a prefix is found in the bytes
-    first_text = bool(stamp) or (not fast.literal and store.data.find(b"#", store.start(first)) >= 0)
+    schema = {name: (pl.Float64 if j in role_of else pl.Utf8) for j, name in enumerate(names)}
+    if fast.time_origin and "t" in schema:
+        schema["t"] = pl.Int64  # exact; the float comes after the origin is taken off
+    # the first field's text is read for a stamp or a prefix, or to find comment lines ('#' first), when
+    # the piece holds a '#' at all (read as text it costs polars a quarter of its parse)
+    first_text = bool(stamp or fast.literal) or store.data.find(b"#", store.start(first)) >= 0
+    wanted = {*role_of, n_fields - 1} | ({0} if first_text else set())
     try:
-        frame = _read_fields(store, first, fast, names, role_of, {0} if first_text else set())
+        frame = _read_delimited(
+            store.data,
+            has_header=False,
+            separator=fast.delimiter,
+            skip_rows=first,
+            quote_char='"' if fast.quoted else None,
+            decimal_comma=fast.decimal_comma,
+            schema=schema,
+            truncate_ragged_lines=True,
+            encoding="utf8-lossy",
+            ignore_errors=True,
+            missing_columns="insert",
+            extra_columns="ignore",
+            columns=sorted(wanted),
+        )
     except pl.exceptions.PolarsError:
         return None
-    if frame is None:  # polars saw the lines differently: trust the slow path
+    if frame.height != len(store) - first:  # polars saw the lines differently: trust the slow path
         return None
     if fast.time_origin and "t" in frame.columns:
         frame = frame.with_columns((pl.col("t") - fast.time_origin).cast(pl.Float64))
@@ -890,90 +908,18 @@ def _fields_frame(
         quantities.append("host_t")
     clean = pl.all_horizontal([pl.col(q).abs() < FLOAT_LIMIT for q in quantities]).fill_null(False)
     clean = clean & pl.col(names[n_fields - 1]).is_not_null()
-    if not stamp and not fast.literal and 0 not in role_of and first_text:  # a line starting with '#' is a comment
+    if fast.literal:
+        clean = clean & (pl.col(names[0]) == fast.literal).fill_null(False)
+    elif not stamp and 0 not in role_of and first_text:  # a line starting with '#' is a comment
         head = pl.col(names[0]).str.strip_chars_start(ASCII_WHITESPACE)
         clean = clean & ~head.str.starts_with("#").fill_null(False)
     ok = frame.select(clean).to_series().to_numpy().copy()
     if stamped is not None:
         ok &= stamped
-    if fast.literal:
-        ok &= _lines_starting_with(store, first, ok.size, (fast.literal + fast.delimiter).encode())
     # polars sizes its columns on the first line and ignores fields past them: count the delimiters
     ok[0] &= store.raw(first).count(fast.delimiter.encode()) == n_fields - 1
     ok &= ~_rows_of_other_field_counts(store, first, ok, ord(fast.delimiter), n_fields - 1)
     return frame.select(quantities), ok
-
-
-INTEGER = re.compile(rb"-?[0-9]{1,18}")  # an integer that int64 holds, as polars reads one
-MISREAD_SHARE = 16  # more than 1/16 of a piece's lines null in an integer column: it holds other numbers
-
-
-def _read_fields(
-    store: LineStore, first: int, fast: Layout, names: list[str], role_of: dict[int, str], text: set[int]
-) -> pl.DataFrame | None:
-    """The quantities' columns (and the last field, and those of ``text`` as text) of every line from
-    ``first`` on, as polars reads them with ``fast``; None when it sees another number of lines.
-
-    A quantity whose value on the first line is an integer is read as one (polars parses integers a
-    quarter faster than floats), then made float64; when that column turns out to hold other numbers,
-    the piece is read again with floats. A line either way reads to the same values or to a null (which
-    sends it to the classifier)."""
-    tokens = store.raw(first).split(fast.delimiter.encode())
-    integers = {
-        j
-        for j in role_of
-        if j < len(tokens) and INTEGER.fullmatch(tokens[j]) and not (fast.time_origin and role_of[j] == "t")
-    }
-    wanted = sorted({*role_of, len(names) - 1, *text})
-
-    def read(as_integer: set[int]) -> pl.DataFrame | None:
-        schema = {name: pl.Utf8 for name in names}
-        schema |= {names[j]: pl.Int64 if j in as_integer else pl.Float64 for j in role_of}
-        if fast.time_origin and "t" in schema:
-            schema["t"] = pl.Int64  # exact; the float comes after the origin is taken off
-        frame = _read_delimited(
-            store.data,
-            has_header=False,
-            separator=fast.delimiter,
-            skip_rows=first,
-            quote_char='"' if fast.quoted else None,
-            decimal_comma=fast.decimal_comma,
-            schema=schema,
-            truncate_ragged_lines=True,
-            encoding="utf8-lossy",
-            ignore_errors=True,
-            missing_columns="insert",
-            extra_columns="ignore",
-            columns=wanted,
-        )
-        return frame if frame.height == len(store) - first else None
-
-    frame = read(integers)
-    read_as_integers = [pl.col(names[j]) for j in integers]
-    if frame is None or not integers:
-        return frame
-    if (
-        frame.select(pl.any_horizontal(c.is_null() for c in read_as_integers).sum()).item()
-        > frame.height // MISREAD_SHARE
-    ):
-        return read(set())
-    return frame.with_columns(c.cast(pl.Float64) for c in read_as_integers)
-
-
-def _lines_starting_with(store: LineStore, first: int, n: int, prefix: bytes) -> np.ndarray:
-    """Per line of the ``n`` from ``first`` on, whether its text starts with ``prefix``. Compared 8 bytes
-    at a time, as one little-endian word per line read at the line's start (a line within 8 bytes of the
-    data's end is not compared, and does not count: the classifier reads it)."""
-    starts = store.line_starts()[first : first + n]
-    found = store.line_ends()[first : first + n] - starts >= len(prefix)
-    words = np.ndarray((max(len(store.data) - 7, 0),), dtype="<u8", buffer=store.data, strides=(1,))
-    for k in range(0, len(prefix), 8):
-        chunk = prefix[k : k + 8]
-        found &= starts + k < words.size
-        at = np.where(found, starts + k, 0)
-        mask = np.uint64((1 << (8 * len(chunk))) - 1)
-        found &= (words[at] & mask) == np.uint64(int.from_bytes(chunk, "little")) if words.size else False
-    return found
 
 
 def _rows_of_other_field_counts(

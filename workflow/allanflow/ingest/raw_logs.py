@@ -502,8 +502,8 @@ def _wide_text_hint(sample: bytes) -> str:
     return ""
 
 
-REJECT_BATCH = 1 << 16
-MIN_SAMPLES = 2  # fewer leave no sampling interval to check  # rejects turned into text and written at a time
+REJECT_BATCH = 1 << 16  # rejects turned into text and written at a time
+MIN_SAMPLES = 2  # fewer leave no sampling interval to check
 
 
 def _reject_texts(store: LineStore, indices: np.ndarray) -> list[str]:
