@@ -75,6 +75,34 @@ def test_a_first_line_of_mixed_separators_is_read_line_by_line():
     assert parse_table(store, 0, NUMBERS).lines.tolist() == [1]
 
 
+NAMED_TAB = Layout(["name", "ax", "ay"], {"ax": ("ax", 1.0), "ay": ("ay", 1.0)}, "\t")
+TAB_NAMED_LAST = Layout(["ax", "ay", "name"], {"ax": ("ax", 1.0), "ay": ("ay", 1.0)}, "\t")
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    body=st.lists(
+        st.one_of(
+            token_soup(["x\t1\t2", "\t3\t4", "y\t5\t "]),
+            st.tuples(st.sampled_from(["", " ", "\t", " \t"]), st.sampled_from(["x\t1\t2", "1\t2\tx"])).map("".join),
+        ),
+        max_size=40,
+    ),
+    layout=st.sampled_from([NAMED_TAB, TAB_NAMED_LAST]),
+)
+def test_a_column_of_text_at_either_end_of_a_tab_separated_line_reads_as_one_by_one(body, layout):
+    """The classifier strips a line before it splits it: where the delimiter is whitespace, an empty
+    first field or a last field of spaces is lost there, in a column polars reads as text or not at all."""
+    agree(layout, ["x\t1\t2" if layout is NAMED_TAB else "1\t2\tx"], body)
+
+
+def test_a_field_of_text_in_a_layout_split_on_any_separator_is_read_line_by_line():
+    """A line split on any run of whitespace or commas: a field that is not a quantity may hold a comma
+    (one more field to the classifier) or be empty, which polars, splitting on one character, cannot tell."""
+    layout = Layout(["t", "ax", "name"], {"t": ("t", 1e-3), "ax": ("ax", 1.0)}, None, time_unit_s=1e-3)
+    agree(layout, ["1 2 x"], ["2 3 y,5", "3 4  ", "4 5 z"])
+
+
 MPU_HEADER = "sample,time_ms,dt_ms,ax_raw,ay_raw,az_raw,temp_raw,gx_raw,gy_raw,gz_raw"
 MPU_NAMES = MPU_HEADER.split(",")
 STAMPED_CSV = Layout(

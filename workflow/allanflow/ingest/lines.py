@@ -861,6 +861,9 @@ def _fields_frame(
     fast = layout if fast_path_applies(store, layout) else single_delimiter_layout(store, first, layout)
     if fast is None or (stamp and (fast.literal or fast.time_origin)):
         return None
+    unread = set(fast.fields) - set(fast.roles) - {PREFIX_FIELD}  # fields whose text polars need not read
+    if layout.delimiter is None and unread:
+        return None  # split on any run of whitespace or commas, a field it does not read may hold either
     n_fields = len(fast.fields)
     index = {name: j for j, name in enumerate(fast.fields)}
     role_of = {index[name]: q for name, (q, _f) in fast.roles.items()}
@@ -916,18 +919,34 @@ def _fields_frame(
     ok = frame.select(clean).to_series().to_numpy().copy()
     if stamped is not None:
         ok &= stamped
-    # polars sizes its columns on the first line and ignores fields past them: count the delimiters
-    ok[0] &= store.raw(first).count(fast.delimiter.encode()) == n_fields - 1
+    # polars reads the schema's columns and ignores the fields past them: count the delimiters
     ok &= ~_rows_of_other_field_counts(store, first, ok, ord(fast.delimiter), n_fields - 1)
+    if unread and fast.delimiter in ASCII_WHITESPACE:
+        ok &= ~_lines_with_whitespace_at_an_end(store, first, ok.size)
     return frame.select(quantities), ok
+
+
+def _lines_with_whitespace_at_an_end(store: LineStore, first: int, n: int) -> np.ndarray:
+    """Per line of the ``n`` from ``first`` on, whether its first or last byte is ASCII whitespace. The
+    classifier strips a line before it splits it, so where the delimiter is whitespace such a line may
+    lose a field there (an empty first field, a last one of spaces) that polars reads."""
+    starts = store.line_starts()[first : first + n]
+    ends = store.line_ends()[first : first + n]
+    view = np.frombuffer(store.data, dtype=np.uint8)
+    is_whitespace = np.zeros(256, dtype=bool)
+    is_whitespace[np.frombuffer(ASCII_WHITESPACE.encode(), dtype=np.uint8)] = True
+    written = ends > starts
+    return written & (
+        is_whitespace[view[np.where(written, starts, 0)]] | is_whitespace[view[np.where(written, ends - 1, 0)]]
+    )
 
 
 def _rows_of_other_field_counts(
     store: LineStore, first: int, ok: np.ndarray, delimiter: int, expected: int
 ) -> np.ndarray:
-    """Rows read cleanly that hold other than ``expected`` delimiters (polars reads an empty field past the
-    last column as missing). One count of the chunk's delimiters tells whether there is any; only then
-    are they counted line by line."""
+    """Rows read cleanly that hold other than ``expected`` delimiters (polars reads no field past the
+    schema's columns, nor tells of one). One count of the chunk's delimiters tells whether there is any;
+    only then are they counted line by line."""
     start = store.start(first)
     in_others = b"".join(store.raws(np.flatnonzero(~ok) + first)).count(delimiter)
     if count_byte(store.data, delimiter, start) - in_others == expected * int(ok.sum()):
