@@ -357,23 +357,18 @@ def _last_line_end(data: bytes, start: int = 0, has_cr: bool = True) -> int:
     return max(lf, cr - start if cr else 0)
 
 
-def _after_cr(data: bytes, lf: np.ndarray) -> np.ndarray:
-    """Per LF at the offsets ``lf`` of ``data``, whether a CR comes right before it."""
+def _crlf_pairs(data: bytes, lf: np.ndarray) -> np.ndarray | None:
+    """Per LF at the offsets ``lf`` of ``data``, whether a CR comes right before it, when every CR of
+    ``data`` does so (the line ends of a Windows file); None when a CR ends a line of its own."""
     view = np.frombuffer(data, dtype=np.uint8)
-    return (view[np.maximum(lf - 1, 0)] == 13) & (lf > 0)
+    after_cr = (view[np.maximum(lf - 1, 0)] == 13) & (lf > 0)
+    return after_cr if count_byte(data, 13) == np.count_nonzero(after_cr) else None
 
 
-def _crlf_only(data: bytes) -> bool:
-    """Whether every CR of ``data`` is followed by an LF (the line ends of a Windows file)."""
-    view = np.frombuffer(data, dtype=np.uint8)
-    cr = _byte_offsets(data, 13)
-    return bool(cr.size) and cr[-1] + 1 < view.size and bool((view[cr + 1] == 10).all())
-
-
-def _lf_line_ends(data: bytes) -> bytes:
-    """``data`` with its CRLF and lone CR line ends as LF (deleting the CRs when every one is part of a
-    CRLF pair: one pass, about twice as fast as replacing the pairs)."""
-    if _crlf_only(data):
+def _lf_line_ends(data: bytes, crlf_only: bool) -> bytes:
+    """``data`` with its CRLF and lone CR line ends as LF; ``crlf_only``: every CR is part of a CRLF pair,
+    so the CRs are deleted (one pass, about twice as fast as replacing the pairs)."""
+    if crlf_only:
         return data.translate(None, b"\r")
     return data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
 
@@ -399,12 +394,11 @@ class LineStore:
             data = data[3:]
             line_ends = None if line_ends is None else line_ends - 3
         after_cr = None  # per LF, whether a CR comes before it, when every CR does so (CRLF line ends)
-        if b"\r" in data and line_ends is not None:
-            after_cr = _after_cr(data, line_ends)
-            if count_byte(data, 13) != np.count_nonzero(after_cr):  # a CR that ends a line of its own
+        if b"\r" in data:
+            after_cr = _crlf_pairs(data, _byte_offsets(data, 10) if line_ends is None else line_ends)
+            if after_cr is None or line_ends is None:  # a lone CR, or no offsets from the reader: LF ends
+                data, line_ends = _lf_line_ends(data, crlf_only=after_cr is not None), None
                 after_cr = None
-        if b"\r" in data and after_cr is None:
-            data, line_ends = _lf_line_ends(data), None
         self.data = data
         self.encoding = encoding
         if line_ends is None:
