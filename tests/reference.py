@@ -67,3 +67,30 @@ def unwrap_counts(counts, nominal, reset_after, offset=0.0, last=0.0, origin=0.0
         last = count
         out.append(count + offset - origin)
     return out, flags, bits, offset, last, origin, started
+
+
+def classified_one_by_one(store, rows, layout, duplicates=True):
+    """The line engine's verdicts line after line, with ``classify`` (its per-line rules): the samples' line
+    numbers and values, the rejects as (line, reason), the count of recognised lines and the reset lines."""
+    from allanflow.ingest.lines import DUPLICATE, classify, marker_reason
+
+    index = {name: i for i, name in enumerate(layout.fields)}
+    lines, values, rejects, recognised, resets = [], [], [], 0, []
+    last = None
+    for i in rows:
+        raw = store.raw(i)
+        marked = marker_reason(raw)
+        verdict = ("reject", marked) if marked else classify(store.decode(raw), layout, index)
+        if verdict[0] == "recognised":
+            recognised += 1
+        elif verdict[0] in ("reject", "reset"):
+            rejects.append((i + 1, verdict[1]))
+            if verdict[0] == "reset":
+                resets.append(i + 1)
+        elif duplicates and layout.time_unit_s is not None and verdict[2] == last:
+            rejects.append((i + 1, DUPLICATE))
+        else:
+            last = verdict[2]
+            lines.append(i + 1)
+            values.append(verdict[1])
+    return lines, values, sorted(rejects), recognised, resets

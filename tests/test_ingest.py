@@ -181,6 +181,16 @@ def test_beedata_chinese_header_in_any_encoding(tmp_path, encoding):
     assert result.meta["n_recognised"] == 7 and accounted(result)
 
 
+def test_the_pieces_after_the_first_are_read_in_the_encoding_found_in_it(tmp_path, monkeypatch):
+    monkeypatch.setattr("allanflow.ingest.lines.CHUNK_BYTES", 1000)  # pieces of about 40 lines
+    rows = [f"{i * 0.01:.2f},1.0,-2.0,1000.0" for i in range(300)]
+    rows[250] = "传感器错误"  # a message of the logger's, in the file's encoding, pieces after the first
+    path = write(tmp_path, "z.txt", BEE_ZH + "\n".join(rows) + "\n", encoding="gbk", newline="\r\n")
+    result = ingest(path, {"format": "beedata"})
+    assert [(text, reason.startswith("undecodable")) for _, reason, text in result.rejects] == [("传感器错误", False)]
+    assert result.meta["n_samples"] == 299 and accounted(result)
+
+
 def test_beedata_english_header_in_si(tmp_path):
     rows = [f"{i * 0.01:.2f},0.01,-0.02,9.80" for i in range(30)]
     result = ingest(

@@ -3,6 +3,8 @@ same samples (values to the bit), the same rejects with the same reasons, on any
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from allanflow.ingest.lines import (
@@ -16,6 +18,7 @@ from allanflow.ingest.lines import (
 )
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference import classified_one_by_one
 
 AXES6 = ["ax", "ay", "az", "gx", "gy", "gz"]
 I2CDEVLIB = Layout(AXES6, {a: (a, 0.5) for a in AXES6}, None, prefix="a/g:")
@@ -61,6 +64,27 @@ def test_i2cdevlib_lines_read_vectorised_as_one_by_one(body, separator):
 @given(body=st.lists(token_soup(numbers_rows(4)), max_size=60), separator=st.sampled_from([" ", "\t", ","]))
 def test_rows_of_numbers_read_vectorised_as_one_by_one(body, separator):
     agree(NUMBERS, numbers_rows(3, separator), body)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    body=st.lists(token_soup(numbers_rows(2)), max_size=60),
+    layout=st.sampled_from([NUMBERS, I2CDEVLIB, replace(NUMBERS, header=numbers_rows(1)[0])]),  # its repeats: resets
+    duplicates=st.booleans(),
+    block=st.sampled_from([1, 3, 1 << 16]),
+)
+def test_the_classifier_judges_each_distinct_line_as_line_by_line(body, layout, duplicates, block):
+    store = LineStore("\n".join([*numbers_rows(2), *body, *numbers_rows(2)]).encode("utf-8", errors="surrogatepass"))
+    rows = range(1, len(store))
+    with pytest.MonkeyPatch.context() as patch:  # small blocks: repeats across blocks too
+        patch.setattr("allanflow.ingest.lines.LOOKUP_LINES", block)
+        parsed = parse_lines(store, rows, layout, duplicates)
+    lines, values, rejects, recognised, resets = classified_one_by_one(store, rows, layout, duplicates)
+    assert parsed.lines.tolist() == lines
+    assert list(parsed.rejects) == rejects
+    assert (parsed.recognised, parsed.resets) == (recognised, resets)
+    for q in layout.quantities:
+        assert parsed.cols[q].tolist() == [v[q] for v in values]
 
 
 def test_a_clean_prefixed_log_takes_the_vectorised_reader():

@@ -652,6 +652,12 @@ class Rejects:
         self.lines.append(line)
         self.reasons.append(self._shared.setdefault(reason, reason))
 
+    def add_many(self, lines: np.ndarray, reasons: list[str]) -> None:
+        """Lines (1-based, int64) and their reasons, one each."""
+        self.lines.frombytes(np.ascontiguousarray(lines, dtype=np.int64).tobytes())
+        shared = self._shared
+        self.reasons.extend([shared.setdefault(reason, reason) for reason in reasons])
+
     def extend(self, other: Rejects) -> None:
         self.lines.extend(other.lines)
         self.reasons.extend(other.reasons)  # already one string per distinct reason there
@@ -755,7 +761,8 @@ def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout, dupl
     index = {name: i for i, name in enumerate(layout.fields)}
     cols: dict[str, list[float]] = {q: [] for q in quantities}
     kept: list[int] = []
-    rejects = Rejects()
+    rejected: list[int] = []
+    reasons: list[str] = []
     recognised = 0
     resets: list[int] = []
     last = None
@@ -767,21 +774,27 @@ def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout, dupl
             verdict = ("reject", marked) if marked else classify(store.decode(raw), layout, index)
             if verdict[0] != "sample" and len(known) < KNOWN_VERDICTS:
                 known[raw] = verdict
-        if verdict[0] == "recognised":
-            recognised += 1
-        elif verdict[0] in ("reject", "reset"):
-            rejects.add(i + 1, verdict[1])
-            if verdict[0] == "reset":
-                resets.append(i + 1)
-        elif duplicates and verdict[2] == last and layout.time_unit_s is not None:
-            # with a timestamp in the line an exact repeat is a logger duplicate; without one it may be
-            # a quantized sensor at rest, which the stuck-output check judges instead
-            rejects.add(i + 1, DUPLICATE)
-        else:
+        kind = verdict[0]
+        if kind == "sample":
+            if duplicates and verdict[2] == last and layout.time_unit_s is not None:
+                # with a timestamp in the line an exact repeat is a logger duplicate; without one it may
+                # be a quantized sensor at rest, which the stuck-output check judges instead
+                rejected.append(i + 1)
+                reasons.append(DUPLICATE)
+                continue
             last = verdict[2]
             for q in quantities:
                 cols[q].append(verdict[1][q])
             kept.append(i + 1)
+        elif kind == "recognised":
+            recognised += 1
+        else:
+            rejected.append(i + 1)
+            reasons.append(verdict[1])
+            if kind == "reset":
+                resets.append(i + 1)
+    rejects = Rejects()
+    rejects.add_many(np.asarray(rejected, dtype=np.int64), reasons)
     return Parsed(
         {q: np.asarray(v, dtype=np.float64) for q, v in cols.items()},
         np.asarray(kept, dtype=np.int64),

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -357,19 +358,27 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
         from allanflow.ingest import rosbag
 
         return rosbag.ingest_stream(path, sensor, on_samples, lambda rows: on_rejects(rejects_frame(rows)))
-    pieces = read_ahead(read_pieces(path, max_line_bytes=limits["max_line_bytes"]))
-    data, line_ends = next(pieces, (b"", None))
-    store = LineStore(data, line_ends=line_ends)
+    stores = read_ahead(_line_stores(path, limits["max_line_bytes"]))
+    store = next(stores, None)
+    store = LineStore(b"") if store is None else store
     layout, first, recognised, meta = _first_layout(store, sensor, path)
     assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
     assembler.feed(store, first, recognised)
-    del store, data
-    for data, line_ends in pieces:
-        assembler.feed(LineStore(data, meta["encoding"], strip_bom=False, line_ends=line_ends), 0, set())
+    del store
+    for store in stores:
+        store.encoding = meta["encoding"]  # found in the first piece, after this store was made
+        assembler.feed(store, 0, set())
     try:
         return assembler.finish()
     except IngestError as err:
         raise _noting_a_break(err, assembler.truncated_at) from None
+
+
+def _line_stores(path: Path, max_line_bytes: int) -> Iterator[LineStore]:
+    """The file's pieces as line stores, each made where the piece is read (see read_ahead); the first
+    piece loses its byte-order mark."""
+    for k, (data, line_ends) in enumerate(read_pieces(path, max_line_bytes=max_line_bytes)):
+        yield LineStore(data, strip_bom=k == 0, line_ends=line_ends)
 
 
 def _first_layout(store: LineStore, sensor: dict, path: Path) -> tuple[Layout, int, set[int], dict]:
