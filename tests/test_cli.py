@@ -160,12 +160,27 @@ def test_a_job_out_of_open_files_fails_with_one_line_naming_the_limit(tmp_path):
     assert not list((tmp_path / "out").iterdir())
 
 
-def test_validate_reports_a_bad_config_in_one_line(tmp_path):
+def test_validate_reports_a_bad_config_in_one_line_a_problem(tmp_path):
     config = tmp_path / "config.yaml"
     config.write_text("sensors: {}\nsessions: {}\n")
     result = run("validate", str(config))
     assert result.returncode == 2
-    assert result.stderr.strip().count("\n") == 0 and f"{config}:" in result.stderr
+    assert result.stderr.strip().splitlines() == [
+        f"allanflow: {config}:1: sensors: {{}} should be non-empty",
+        f"allanflow: {config}:2: sessions: {{}} should be non-empty",
+    ]
+
+
+def test_validate_tells_each_problem_on_a_line_of_its_own(tmp_path):
+    config = tmp_path / "config.yaml"
+    sessions = "".join(f"  s{i}:\n    sensor: mpu\n    raw: raw/s{i}.log\n" for i in range(2))
+    config.write_text(f"sensors:\n  mpu:\n    format: mpu6050-serial\nsessions:\n{sessions}")
+    result = run("validate", str(config))
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        f"allanflow: {config}:7: sessions.s0.raw: file not found: raw/s0.log",
+        f"allanflow: {config}:10: sessions.s1.raw: file not found: raw/s1.log",
+    ]
 
 
 def test_validate_reads_the_projects_config_yaml_by_default(tmp_path):

@@ -178,6 +178,64 @@ def test_a_bad_config_file_names_the_line_of_the_key(repo, tmp_path, monkeypatch
     assert str(err.value).startswith(f"{path}:{message}")
 
 
+def test_every_problem_of_a_tier_is_told_at_once_each_on_its_line(repo, tmp_path, monkeypatch):
+    """A config is checked whole: each session's sensor and raw file and each sensor's cross-checks, in
+    the file's order, each problem on a line of its own with the line of its key."""
+    monkeypatch.chdir(repo)
+    path = tmp_path / "config.yaml"
+    text = PROJECT.replace("raw/mpu6050_a.log.gz", "raw/missing.log").replace(
+        "sessions:\n", "  phone:\n    format: csv\nsessions:\n"
+    )
+    more = "  s2:\n    sensor: imx\n    raw: raw/mpu6050_a.log.gz\n  s3:\n    sensor: mpu\n    raw: raw/gone.log\n"
+    path.write_text(text + more)
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    assert str(err.value).splitlines() == [
+        f"{path}:10: sessions.s1.raw: file not found: raw/missing.log",
+        f"{path}:12: sessions.s2.sensor: unknown sensor 'imx' (known: mpu, phone)",
+        f"{path}:16: sessions.s3.raw: file not found: raw/gone.log",
+        f"{path}:5: sensors.phone.columns: required for format csv (or a preset:)",
+    ]
+
+
+def test_the_schemas_problems_are_told_together_before_the_files_are_looked_for(repo, tmp_path, monkeypatch):
+    monkeypatch.chdir(repo)
+    path = tmp_path / "config.yaml"
+    path.write_text(PROJECT.replace("raw/mpu6050_a.log.gz", "raw/missing.log") + "    lable: x\n    warmup: -5\n")
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    assert [line.split(": ", 2)[1:] for line in str(err.value).splitlines()] == [
+        ["unknown key 'lable' under sessions.s1 (did you mean 'label'?)"],
+        ["sessions.s1.warmup", "-5 is out of range, expected a number in [0, 1000000000] or 'auto'"],
+    ]
+
+
+def test_past_ten_problems_the_rest_are_counted(repo, monkeypatch):
+    monkeypatch.chdir(repo)
+    cfg = copy.deepcopy(GOOD)
+    cfg["sessions"] |= {f"m{i:02d}": {"sensor": "mpu", "raw": f"raw/m{i:02d}.log"} for i in range(12)}
+    with pytest.raises(ConfigError) as err:
+        validate(cfg)
+    lines = located(err.value, []).splitlines()
+    assert lines[:2] == [
+        "config: sessions.m00.raw: file not found: raw/m00.log",
+        "config: sessions.m01.raw: file not found: raw/m01.log",
+    ]
+    assert len(lines) == 11 and lines[-1] == "config: 2 more problems (fix these and run again)"
+
+
+@pytest.mark.parametrize(
+    ("key", "shown"), [("yes", "True"), ("~", "None"), ("1.5", "1.5"), ("2024-01-01", "datetime.date(2024, 1, 1)")]
+)
+def test_a_session_id_yaml_reads_as_no_text_is_named_with_its_line(repo, tmp_path, monkeypatch, key, shown):
+    monkeypatch.chdir(repo)
+    path = tmp_path / "config.yaml"
+    path.write_text(PROJECT + f"  {key}:\n    sensor: mpu\n    raw: raw/mpu6050_a.log.gz\n")
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    assert str(err.value) == f"{path}:9: sessions: key {shown} must be a string (quote it)"
+
+
 def test_the_line_is_that_of_the_last_file_holding_the_key(repo, tmp_path, monkeypatch):
     """As Snakemake merges them: a later config file (--configfile) overrides an earlier one; a value
     only on the command line (--config) is in no file and keeps the message as it was."""

@@ -151,6 +151,21 @@ def test_a_log_of_a_header_alone_is_added_with_a_warning(project, caplog, text, 
     )
 
 
+@pytest.mark.parametrize(
+    ("body", "note"),
+    [
+        (b"# logger v2\n# calibrating\n", "none of the 2 lines after the header reads as data (line 2: comment or"),
+        (b"\nFIFO overflow!\n", "none of the 2 lines after the header reads as data (line 3: 1 fields, expected 4)"),
+    ],
+)
+def test_a_log_of_no_line_that_reads_as_data_is_added_with_a_warning_naming_one(project, caplog, body, note):
+    (project / "raw" / "phone.csv").write_bytes(b"time_s,ax,ay,az\n" + body)
+    with caplog.at_level("WARNING", logger="allanflow"):
+        add_session(project / "config.yaml", "raw/phone.csv", "phone", new_sensor=PHONE)
+    (warning,) = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert warning.startswith(f"raw/phone.csv: {note}") and warning.endswith("its session fails unless the log grows")
+
+
 def test_a_gzip_log_cut_short_is_added_with_a_warning_naming_the_line(project, caplog):
     whole = gzip.compress(b"time_s,ax,ay,az\n" + b"".join(b"%d,0,0,9.8\n" % i for i in range(2000)))
     (project / "raw" / "phone.csv.gz").write_bytes(whole[: len(whole) // 2])  # no end marker, no CRC

@@ -182,6 +182,27 @@ def test_the_same_samples_as_csv_give_identical_columns(bags, tmp_path):
     assert (from_csv["line"] - 1).to_list() == list(range(1, from_bag.height + 1))  # the CSV's header is line 1
 
 
+@pytest.mark.parametrize("storage", list(STORAGES))
+def test_a_bags_topic_is_checked_from_its_index_as_ingest_would(bags, storage):
+    """What ``allanflow add`` reads of a bag: the topic, from the index, without reading a message."""
+    raw, _ = bags[storage]
+    assert raw_logs.check_layout(raw, {"format": "rosbag", "topic": "/imu/data"}) == []
+    with pytest.raises(IngestError, match=r"no topic '/imu/raw' \(sensor's topic:\); the bag has .*/imu/data"):
+        raw_logs.check_layout(raw, {"format": "rosbag", "topic": "/imu/raw"})
+
+
+def test_a_text_log_given_as_a_bag_is_refused_by_add(tmp_path):
+    from allanflow.runtime.config_edit import add_session
+
+    (tmp_path / "raw").mkdir()
+    (tmp_path / "raw" / "imu.mcap").write_text("t,ax,ay,az\n0,0,0,9.8\n")
+    config = tmp_path / "config.yaml"
+    config.write_text("sensors: {}\nsessions: {}\n")
+    with pytest.raises(ConfigError, match=r"raw/imu.mcap: cannot read as a ROS bag .*; the config is unchanged"):
+        add_session(config, "raw/imu.mcap", "imu", new_sensor={"format": "rosbag"})
+    assert config.read_text() == "sensors: {}\nsessions: {}\n"
+
+
 @pytest.mark.parametrize("storage", ["ros1", "mcap"])
 def test_numpy_chunk_readers_equal_rosbags_message_loop(bags, storage, tmp_path, monkeypatch):
     raw, _ = bags[storage]

@@ -122,15 +122,19 @@ def test_bad_config_stops_before_any_job_with_one_line(built, tmp_path):
     shutil.copytree(built, root, symlinks=True)
     config = yaml.safe_load((root / "config.yaml").read_text())
     config["sessions"]["m1"]["raw"] = "raw/nowhere.log"
+    config["sessions"]["m2"]["sensor"] = "mpu6051"
     text = yaml.safe_dump(config)
     (root / "config.yaml").write_text(text)
     result = snakemake(root, "-n")
     assert result.returncode != 0
     output = [line for line in (result.stdout + result.stderr).splitlines() if not line.startswith("Using ")]
-    line = text.splitlines().index("    raw: raw/nowhere.log") + 1
-    assert output == [
-        f"config.yaml:{line}: sessions.m1.raw: file not found: raw/nowhere.log"
-    ]  # beside the profile's note
+    lines = text.splitlines()
+    raw, sensor = lines.index("    raw: raw/nowhere.log") + 1, lines.index("    sensor: mpu6051") + 1
+    known = ", ".join(sorted(config["sensors"]))
+    assert output == [  # beside the profile's note: a line a problem
+        f"config.yaml:{raw}: sessions.m1.raw: file not found: raw/nowhere.log",
+        f"config.yaml:{sensor}: sessions.m2.sensor: unknown sensor 'mpu6051' (known: {known})",
+    ]
 
 
 def test_outputs_are_byte_identical_across_runs(built, tmp_path, repo):

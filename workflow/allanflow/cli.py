@@ -649,7 +649,10 @@ def main(argv: list[str] | None = None, forward: bool = True) -> int:
         code = args.func(args)
     except ConfigError as err:
         remove_partials(args)
-        print(f"allanflow: {err}", file=sys.stderr)
+        from allanflow.runtime.config import located
+
+        for line in located(err, []).splitlines():  # each problem found with it on a line of its own
+            print(f"allanflow: {line}", file=sys.stderr)
         return 2
     except InputError as err:
         remove_partials(args)

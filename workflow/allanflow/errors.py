@@ -12,11 +12,13 @@ class ConfigError(Exception):
     """The configuration is unusable; the message is one line naming the key or the path.
 
     ``key``: the path of the config key at fault (``("sessions", "m1", "raw")``), by which the line of
-    the file that holds it is found (:func:`allanflow.runtime.config.located`); empty when none is."""
+    the file that holds it is found (:func:`allanflow.runtime.config.located`); empty when none is.
+    ``more``: the other problems found with it, each a ConfigError (a config is checked whole)."""
 
-    def __init__(self, message: str, key: tuple = ()) -> None:
+    def __init__(self, message: str, key: tuple = (), more: tuple = ()) -> None:
         super().__init__(message)
         self.key = tuple(key)
+        self.more = tuple(more)
 
 
 class InputError(Exception):

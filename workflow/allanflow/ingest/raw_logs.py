@@ -34,6 +34,7 @@ from allanflow.ingest.lines import (
     Layout,
     LineStore,
     MidnightUnwrap,
+    Parsed,
     Rejects,
     as_series,
     parse_table,
@@ -406,28 +407,42 @@ def _noting_a_break(err: IngestError, line: int | None) -> IngestError:
 def check_layout(path: str | Path, sensor: dict) -> list[str]:
     """Raise the IngestError ingest would raise on the file's layout (a header without the configured
     columns, no data line, a binary file...), reading only the first piece, from which ingest takes the
-    layout; a bag is not read. Returns what ingest would warn of that the first piece shows: a header
-    and no data line (a recording not started, or cut before its first sample), a gzip stream that
-    breaks off."""
+    layout; of a bag, only its index (the sensor's topic). Returns what ingest would warn of that the
+    first piece shows: a header and no data line (a recording not started, or cut before its first
+    sample), a gzip stream that breaks off, and lines none of which reads as a sample."""
     if sensor.get("format") == "rosbag":
+        from allanflow.ingest import rosbag
+
+        rosbag.check_bag(path, sensor)
         return []
     pieces = read_pieces(path)
     try:
         data, line_ends = next(pieces, (b"", None))
         store = LineStore(data, line_ends=line_ends)
-        _layout, first, _recognised, _meta = _first_layout(store, sensor, Path(path))
+        layout, first, _recognised, _meta = _first_layout(store, sensor, Path(path))
         notes, last, broken = [], len(store), _break_line(store)
         if broken is not None:
             notes.append(
                 f"the gzip stream breaks off at line {broken:,} without its end marker: the lines before it are read"
             )
             last -= 1  # that line is rejected
-        written = any(store.raw(i).strip() for i in range(first, last))  # stops at the first one
-        if not written and next(pieces, None) is None:
-            notes.append("a header and no data line yet; its session fails unless the log grows")
+        parsed = parse_table(store, first, layout) if first < last else None
+        if (parsed is None or not parsed.lines.size) and next(pieces, None) is None:
+            notes.append(_no_sample_yet(store, first, last, parsed))
         return notes
     finally:
         pieces.close()
+
+
+def _no_sample_yet(store: LineStore, first: int, last: int, parsed: Parsed | None) -> str:
+    """The note on a log whose lines after the header (``first`` to ``last``) hold no sample."""
+    if parsed is None or not any(store.raw(i).strip() for i in range(first, last)):
+        return "a header and no data line yet; its session fails unless the log grows"
+    line, reason = next(iter(parsed.rejects), (first + 1, "not a data line"))
+    return (
+        f"none of the {last - first:,} lines after the header reads as data (line {line}: {reason}); "
+        f"its session fails unless the log grows"
+    )
 
 
 # the first bytes of files taken for a log by mistake, and what to do instead; tested on the text as read

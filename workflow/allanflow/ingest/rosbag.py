@@ -324,6 +324,14 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
     return _meta(path, sensor, stream, topic, dialect)
 
 
+def check_bag(path: str | Path, sensor: dict) -> None:
+    """Raise the IngestError ingest would raise on a bag it cannot open or on the sensor's topic (not
+    in the bag, not an Imu topic, or no ``topic:`` where the bag has none or several), from the bag's
+    index alone: no message is read."""
+    with _source(Path(path), sensor, _library_errors()):
+        pass
+
+
 class _Outputs:
     """The stage's writers, remembering whether one failed: what goes wrong while writing (a full disk,
     a file size limit) is never the bag's fault, whatever the error's type."""

@@ -292,39 +292,67 @@ def _check_raw(sid: str, raw: str, base_dir: Path, folder_ok: bool = False) -> N
 
 
 def validate(config: dict, base_dir: str | Path = ".") -> None:
-    """Raise ConfigError on the first problem: ids, non-finite numbers, size, schema, unknown sensor,
-    raw file that is not a regular file, and the cross-checks of csv sensors."""
+    """Raise ConfigError when the config has a problem: the first one, with every other one found with
+    it in its ``more`` (see :func:`problems`)."""
+    found = problems(config, base_dir)
+    if found:
+        raise ConfigError(str(found[0]), found[0].key, more=found[1:])
+
+
+def problems(config: dict, base_dir: str | Path = ".") -> list[ConfigError]:
+    """Every problem of the config that can be told at once, each a ConfigError naming its key.
+
+    In three tiers, each told only when the one before has none: the shape of the ids, keys and numbers
+    (the first such problem); the schema (all of its errors, shallowest first); then each session's
+    sensor and raw file and each csv sensor's cross-checks (all of them).
+    """
     if not isinstance(config, dict):
-        raise ConfigError("config: must be a mapping with sensors: and sessions:")
-    _check_values(config)
-    _check_ids(config)
+        return [ConfigError("config: must be a mapping with sensors: and sessions:")]
+    try:
+        _check_values(config)
+        _check_ids(config)
+    except ConfigError as err:
+        return [err]
     validator = jsonschema.Draft202012Validator(schema())
     errors = sorted(validator.iter_errors(config), key=lambda e: (len(e.absolute_path), str(e.absolute_path)))
     if errors:
-        raise ConfigError(_one_line(errors[0]), _error_key(errors[0]))
+        return [ConfigError(_one_line(error), _error_key(error)) for error in errors]
+    found = []
     for sid, session in config["sessions"].items():
-        if session["sensor"] not in config["sensors"]:
-            known = ", ".join(sorted(config["sensors"]))
-            raise ConfigError(
-                f"config: sessions.{sid}.sensor: unknown sensor {session['sensor'][:80]!r} (known: {known})",
-                ("sessions", sid, "sensor"),
-            )
-        _check_raw(
-            sid, session["raw"], Path(base_dir), folder_ok=config["sensors"][session["sensor"]]["format"] == "rosbag"
-        )
+        found += _told(_check_session, sid, session, config["sensors"], Path(base_dir))
     for sid, sensor in config["sensors"].items():
-        if sensor["format"] == "csv" and "columns" not in sensor and "preset" not in sensor:
-            raise ConfigError(
-                f"config: sensors.{sid}.columns: required for format csv (or a preset:)", ("sensors", sid)
-            )
-        if sensor["format"] != "csv" and ("preset" in sensor or "decimal" in sensor):
-            key = "preset" if "preset" in sensor else "decimal"
-            raise ConfigError(f"config: sensors.{sid}.{key}: only for format csv", ("sensors", sid, key))
-        csv_without_clock = (
-            sensor["format"] == "csv" and "preset" not in sensor and "t" not in sensor.get("columns", {})
+        found += _told(_check_sensor, sid, sensor)
+    return found
+
+
+def _told(check, *args) -> list[ConfigError]:
+    """The problem ``check`` raises, as a list (empty when there is none)."""
+    try:
+        check(*args)
+    except ConfigError as err:
+        return [err]
+    return []
+
+
+def _check_session(sid: str, session: dict, sensors: dict, base_dir: Path) -> None:
+    if session["sensor"] not in sensors:
+        known = ", ".join(sorted(sensors))
+        raise ConfigError(
+            f"config: sessions.{sid}.sensor: unknown sensor {session['sensor'][:80]!r} (known: {known})",
+            ("sessions", sid, "sensor"),
         )
-        if csv_without_clock and "rate_hz" not in sensor:
-            raise ConfigError(f"config: sensors.{sid}.rate_hz: required when columns has no t", ("sensors", sid))
+    _check_raw(sid, session["raw"], base_dir, folder_ok=sensors[session["sensor"]]["format"] == "rosbag")
+
+
+def _check_sensor(sid: str, sensor: dict) -> None:
+    if sensor["format"] == "csv" and "columns" not in sensor and "preset" not in sensor:
+        raise ConfigError(f"config: sensors.{sid}.columns: required for format csv (or a preset:)", ("sensors", sid))
+    if sensor["format"] != "csv" and ("preset" in sensor or "decimal" in sensor):
+        key = "preset" if "preset" in sensor else "decimal"
+        raise ConfigError(f"config: sensors.{sid}.{key}: only for format csv", ("sensors", sid, key))
+    csv_without_clock = sensor["format"] == "csv" and "preset" not in sensor and "t" not in sensor.get("columns", {})
+    if csv_without_clock and "rate_hz" not in sensor:
+        raise ConfigError(f"config: sensors.{sid}.rate_hz: required when columns has no t", ("sensors", sid))
 
 
 def _error_key(error: jsonschema.ValidationError) -> tuple:
@@ -368,7 +396,7 @@ def key_line(path: str | Path, key: tuple) -> int | None:
         if isinstance(node, yaml.MappingNode):
             if any(pair[0].tag == MERGE_TAG for pair in node.value):
                 return 0
-            named = [pair for pair in node.value if isinstance(pair[0], yaml.ScalarNode) and pair[0].value == str(part)]
+            named = [pair for pair in node.value if _is_key(pair[0], part)]
             if not named:
                 return None
             line, node = named[-1][0].start_mark.line + 1, named[-1][1]
@@ -378,6 +406,17 @@ def key_line(path: str | Path, key: tuple) -> int | None:
         else:
             return None
     return line
+
+
+def _is_key(node: yaml.Node, part) -> bool:
+    """Whether a mapping key's node reads as the key ``part`` (``yes:`` as True, ``~:`` as None, ``1:`` as 1)."""
+    if not isinstance(node, yaml.ScalarNode):
+        return False
+    try:
+        value = yaml.SafeLoader("").construct_object(node)
+    except yaml.YAMLError:
+        return False
+    return type(value) is type(part) and value == part
 
 
 def _sets(values: Mapping, key: tuple) -> bool:
@@ -391,11 +430,23 @@ def _sets(values: Mapping, key: tuple) -> bool:
     return True
 
 
+MAX_TOLD = 10  # a config's problems told at once; the rest are counted
+
+
 def located(err: ConfigError, paths: list[str | Path], command_line: Mapping | None = None) -> str:
-    """The message of ``err`` led by the file and line that hold its key (``config.yaml:14: sessions.m1.raw:
-    file not found: ...``): the last of ``paths`` that holds it, as a later config file overrides an earlier
-    one. Unchanged where none does, where the key comes from ``command_line`` (the ``--config`` values,
-    which override every file) or where a merge key makes its line unknown."""
+    """The message of ``err``, and of each problem in its ``more``, one a line, led by the file and line
+    that hold its key (``config.yaml:14: sessions.m1.raw: file not found: ...``): the last of ``paths``
+    that holds it, as a later config file overrides an earlier one. A message stays as it is where no
+    file holds its key, where the key comes from ``command_line`` (the ``--config`` values, which
+    override every file) or where a merge key makes its line unknown."""
+    told = [err, *err.more]
+    lines = [_located(problem, paths, command_line) for problem in told[:MAX_TOLD]]
+    if len(told) > MAX_TOLD:
+        lines.append(f"config: {len(told) - MAX_TOLD} more problems (fix these and run again)")
+    return "\n".join(lines)
+
+
+def _located(err: ConfigError, paths: list[str | Path], command_line: Mapping | None) -> str:
     message = str(err)
     if not err.key or _sets(command_line or {}, err.key):
         return message
