@@ -93,4 +93,4 @@ def classified_one_by_one(store, rows, layout, duplicates=True):
             last = verdict[2]
             lines.append(i + 1)
             values.append(verdict[1])
-    return lines, values, sorted(rejects), recognised, resets
+    return lines, values, rejects, recognised, resets

@@ -191,10 +191,10 @@ def test_every_problem_of_a_tier_is_told_at_once_each_on_its_line(repo, tmp_path
     with pytest.raises(ConfigError) as err:
         load(path)
     assert str(err.value).splitlines() == [
+        f"{path}:5: sensors.phone.columns: required for format csv (or a preset:)",
         f"{path}:10: sessions.s1.raw: file not found: raw/missing.log",
         f"{path}:12: sessions.s2.sensor: unknown sensor 'imx' (known: mpu, phone)",
         f"{path}:16: sessions.s3.raw: file not found: raw/gone.log",
-        f"{path}:5: sensors.phone.columns: required for format csv (or a preset:)",
     ]
 
 
@@ -210,10 +210,11 @@ def test_the_schemas_problems_are_told_together_before_the_files_are_looked_for(
     ]
 
 
-def test_past_ten_problems_the_rest_are_counted(repo, monkeypatch):
+@pytest.mark.parametrize(("n", "count"), [(11, "1 more problem"), (12, "2 more problems")])
+def test_past_ten_problems_the_rest_are_counted(repo, monkeypatch, n, count):
     monkeypatch.chdir(repo)
     cfg = copy.deepcopy(GOOD)
-    cfg["sessions"] |= {f"m{i:02d}": {"sensor": "mpu", "raw": f"raw/m{i:02d}.log"} for i in range(12)}
+    cfg["sessions"] |= {f"m{i:02d}": {"sensor": "mpu", "raw": f"raw/m{i:02d}.log"} for i in range(n)}
     with pytest.raises(ConfigError) as err:
         validate(cfg)
     lines = located(err.value, []).splitlines()
@@ -221,7 +222,7 @@ def test_past_ten_problems_the_rest_are_counted(repo, monkeypatch):
         "config: sessions.m00.raw: file not found: raw/m00.log",
         "config: sessions.m01.raw: file not found: raw/m01.log",
     ]
-    assert len(lines) == 11 and lines[-1] == "config: 2 more problems (fix these and run again)"
+    assert len(lines) == 11 and lines[-1] == f"config: {count} (fix these and run again)"
 
 
 @pytest.mark.parametrize(

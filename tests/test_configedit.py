@@ -155,14 +155,19 @@ def test_a_log_of_a_header_alone_is_added_with_a_warning(project, caplog, text, 
     ("body", "note"),
     [
         (b"# logger v2\n# calibrating\n", "none of the 2 lines after the header reads as data (line 2: comment or"),
-        (b"\nFIFO overflow!\n", "none of the 2 lines after the header reads as data (line 3: 1 fields, expected 4)"),
+        (b"\nFIFO overflow!\n", "the line after the header does not read as data (line 3: 1 fields, expected 4)"),
+        (b"x\n" * 5000 + b"0,0,0,9.8\n", None),  # a sample after 5,000 garbage lines: no note
     ],
 )
 def test_a_log_of_no_line_that_reads_as_data_is_added_with_a_warning_naming_one(project, caplog, body, note):
     (project / "raw" / "phone.csv").write_bytes(b"time_s,ax,ay,az\n" + body)
     with caplog.at_level("WARNING", logger="allanflow"):
         add_session(project / "config.yaml", "raw/phone.csv", "phone", new_sensor=PHONE)
-    (warning,) = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    if note is None:
+        assert warnings == []
+        return
+    (warning,) = warnings
     assert warning.startswith(f"raw/phone.csv: {note}") and warning.endswith("its session fails unless the log grows")
 
 

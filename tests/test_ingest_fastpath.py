@@ -76,8 +76,9 @@ def test_rows_of_numbers_read_vectorised_as_one_by_one(body, separator):
 def test_the_classifier_judges_each_distinct_line_as_line_by_line(body, layout, duplicates, block):
     store = LineStore("\n".join([*numbers_rows(2), *body, *numbers_rows(2)]).encode("utf-8", errors="surrogatepass"))
     rows = range(1, len(store))
-    with pytest.MonkeyPatch.context() as patch:  # small blocks: repeats across blocks too
+    with pytest.MonkeyPatch.context() as patch:  # small blocks and a small verdict cache: repeats past both
         patch.setattr("allanflow.ingest.lines.LOOKUP_LINES", block)
+        patch.setattr("allanflow.ingest.lines.KNOWN_VERDICTS", 2)
         parsed = parse_lines(store, rows, layout, duplicates)
     lines, values, rejects, recognised, resets = classified_one_by_one(store, rows, layout, duplicates)
     assert parsed.lines.tolist() == lines

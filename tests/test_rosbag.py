@@ -183,24 +183,32 @@ def test_the_same_samples_as_csv_give_identical_columns(bags, tmp_path):
 
 
 @pytest.mark.parametrize("storage", list(STORAGES))
-def test_a_bags_topic_is_checked_from_its_index_as_ingest_would(bags, storage):
+def test_a_bags_topic_is_checked_from_its_index_as_ingest_would(bags, storage, monkeypatch):
     """What ``allanflow add`` reads of a bag: the topic, from the index, without reading a message."""
     raw, _ = bags[storage]
+    for reader in ("decoded_batches", "ros1_batches", "message_batches"):
+        monkeypatch.setattr(rosbag, reader, None)  # a message read would call one of them
     assert raw_logs.check_layout(raw, {"format": "rosbag", "topic": "/imu/data"}) == []
     with pytest.raises(IngestError, match=r"no topic '/imu/raw' \(sensor's topic:\); the bag has .*/imu/data"):
         raw_logs.check_layout(raw, {"format": "rosbag", "topic": "/imu/raw"})
 
 
-def test_a_text_log_given_as_a_bag_is_refused_by_add(tmp_path):
+@pytest.mark.parametrize("name", ["imu.mcap", "imu.bag", "recording"])
+def test_a_bag_add_cannot_open_yet_is_added_with_a_note(tmp_path, caplog, name):
+    """As a text log not written yet: a bag being recorded (an MCAP without its footer, a ROS 2 folder
+    without its metadata.yaml) gets its index when it is closed; the run says whether it is a bag."""
     from allanflow.runtime.config_edit import add_session
 
     (tmp_path / "raw").mkdir()
-    (tmp_path / "raw" / "imu.mcap").write_text("t,ax,ay,az\n0,0,0,9.8\n")
+    raw = tmp_path / "raw" / name
+    raw.mkdir() if name == "recording" else raw.write_text("t,ax,ay,az\n0,0,0,9.8\n")
     config = tmp_path / "config.yaml"
     config.write_text("sensors: {}\nsessions: {}\n")
-    with pytest.raises(ConfigError, match=r"raw/imu.mcap: cannot read as a ROS bag .*; the config is unchanged"):
-        add_session(config, "raw/imu.mcap", "imu", new_sensor={"format": "rosbag"})
-    assert config.read_text() == "sensors: {}\nsessions: {}\n"
+    with caplog.at_level("WARNING", logger="allanflow"):
+        add_session(config, f"raw/{name}", "imu", new_sensor={"format": "rosbag"})
+    (note,) = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert note.startswith(f"raw/{name}: cannot read it as a ROS bag yet (") and note.endswith("once it is closed")
+    assert "raw: raw/" + name in config.read_text()
 
 
 @pytest.mark.parametrize("storage", ["ros1", "mcap"])

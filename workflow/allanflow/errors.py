@@ -9,7 +9,8 @@ bug) fails the job loudly, so that Snakemake removes its outputs and a rerun rec
 
 
 class ConfigError(Exception):
-    """The configuration is unusable; the message is one line naming the key or the path.
+    """The configuration is unusable; the message is one line naming the key or the path (a line for
+    each problem, once :func:`allanflow.runtime.config.located` has told them all).
 
     ``key``: the path of the config key at fault (``("sessions", "m1", "raw")``), by which the line of
     the file that holds it is found (:func:`allanflow.runtime.config.located`); empty when none is.

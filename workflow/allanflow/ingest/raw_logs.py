@@ -25,6 +25,7 @@ from allanflow.domain import AXES, is_accel
 from allanflow.ingest.lines import (
     _SPLIT_ANY,
     DUPLICATE,
+    HEAD_LINES,
     HOST_STAMP,
     NUMBER,
     TOO_LONG_PREFIX,
@@ -37,6 +38,7 @@ from allanflow.ingest.lines import (
     Parsed,
     Rejects,
     as_series,
+    parse_lines,
     parse_table,
     read_ahead,
     read_pieces,
@@ -409,12 +411,12 @@ def check_layout(path: str | Path, sensor: dict) -> list[str]:
     columns, no data line, a binary file...), reading only the first piece, from which ingest takes the
     layout; of a bag, only its index (the sensor's topic). Returns what ingest would warn of that the
     first piece shows: a header and no data line (a recording not started, or cut before its first
-    sample), a gzip stream that breaks off, and lines none of which reads as a sample."""
+    sample), a gzip stream that breaks off, and a short log (up to HEAD_LINES lines after the header)
+    none of whose lines reads as a sample."""
     if sensor.get("format") == "rosbag":
         from allanflow.ingest import rosbag
 
-        rosbag.check_bag(path, sensor)
-        return []
+        return rosbag.check_bag(path, sensor)
     pieces = read_pieces(path)
     try:
         data, line_ends = next(pieces, (b"", None))
@@ -426,23 +428,29 @@ def check_layout(path: str | Path, sensor: dict) -> list[str]:
                 f"the gzip stream breaks off at line {broken:,} without its end marker: the lines before it are read"
             )
             last -= 1  # that line is rejected
-        parsed = parse_table(store, first, layout) if first < last else None
-        if (parsed is None or not parsed.lines.size) and next(pieces, None) is None:
-            notes.append(_no_sample_yet(store, first, last, parsed))
+        written = [i for i in range(first, min(last, first + HEAD_LINES)) if store.raw(i).strip()]
+        short = last - first <= HEAD_LINES  # a log short enough to look for a sample in at once
+        blank = not written and not any(store.raw(i).strip() for i in range(first + HEAD_LINES, last))
+        if (short or blank) and next(pieces, None) is None:
+            parsed = parse_lines(store, written, layout)
+            if not parsed.lines.size:
+                notes.append(_no_sample_yet(len(written), parsed))
         return notes
     finally:
         pieces.close()
 
 
-def _no_sample_yet(store: LineStore, first: int, last: int, parsed: Parsed | None) -> str:
-    """The note on a log whose lines after the header (``first`` to ``last``) hold no sample."""
-    if parsed is None or not any(store.raw(i).strip() for i in range(first, last)):
+def _no_sample_yet(written: int, parsed: Parsed) -> str:
+    """The note on a log of ``written`` lines after the header (not counting blank ones), none of them
+    a sample (``parsed``: the classifier's verdicts on them)."""
+    if not written:
         return "a header and no data line yet; its session fails unless the log grows"
-    line, reason = next(iter(parsed.rejects), (first + 1, "not a data line"))
-    return (
-        f"none of the {last - first:,} lines after the header reads as data (line {line}: {reason}); "
-        f"its session fails unless the log grows"
-    )
+    line, reason = next(iter(parsed.rejects))
+    if written == 1:
+        what = "the line after the header does not read as data"
+    else:
+        what = f"none of the {written:,} lines after the header reads as data"
+    return f"{what} (line {line}: {reason}); its session fails unless the log grows"
 
 
 # the first bytes of files taken for a log by mistake, and what to do instead; tested on the text as read

@@ -324,12 +324,30 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects) -> dic
     return _meta(path, sensor, stream, topic, dialect)
 
 
-def check_bag(path: str | Path, sensor: dict) -> None:
-    """Raise the IngestError ingest would raise on a bag it cannot open or on the sensor's topic (not
-    in the bag, not an Imu topic, or no ``topic:`` where the bag has none or several), from the bag's
-    index alone: no message is read."""
-    with _source(Path(path), sensor, _library_errors()):
-        pass
+def check_bag(path: str | Path, sensor: dict) -> list[str]:
+    """Raise the IngestError ingest would raise on the sensor's topic (not in the bag, not an Imu topic,
+    or no ``topic:`` where the bag has none or several), from the bag's index alone: no message is read.
+    A bag that cannot be opened is a note, as a text log not written yet is: a bag being recorded gets
+    its index when it is closed."""
+    from allanflow.ingest import ros1_chunks
+
+    path = Path(path)
+    bag = ros1_chunks.open_bag(path) if path.suffix == ".bag" and path.is_file() else None
+    if bag is not None:
+        choose_topic(bag.topics, sensor.get("topic"), path)
+        return []
+    try:
+        reader = open_bag(path)
+    except _library_errors() as err:
+        if machine_fault(err):
+            raise
+        why = " ".join(str(err).split())[:200]
+        return [f"cannot read it as a ROS bag yet ({why}); a bag still being recorded is read once it is closed"]
+    try:
+        choose_topic(reader.topics, sensor.get("topic"), path)
+    finally:
+        reader.close()
+    return []
 
 
 class _Outputs:

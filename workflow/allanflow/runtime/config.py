@@ -300,7 +300,7 @@ def validate(config: dict, base_dir: str | Path = ".") -> None:
 
 
 def problems(config: dict, base_dir: str | Path = ".") -> list[ConfigError]:
-    """Every problem of the config that can be told at once, each a ConfigError naming its key.
+    """The problems of the config that can be told at once, each a ConfigError naming its key.
 
     In three tiers, each told only when the one before has none: the shape of the ids, keys and numbers
     (the first such problem); the schema (all of its errors, shallowest first); then each session's
@@ -368,7 +368,8 @@ def _error_key(error: jsonschema.ValidationError) -> tuple:
 
 def load(path: str | Path) -> dict:
     """Read (strictly), validate and resolve a config file (its paths are relative to the working
-    directory); a problem is a ConfigError naming the file and the line of its key."""
+    directory); its problems are a ConfigError whose message has a line for each, naming the file and
+    the line of its key (see :func:`located`)."""
     config = read_yaml(path)
     try:
         validate(config)
@@ -387,10 +388,19 @@ def key_line(path: str | Path, key: tuple) -> int | None:
     """The line (from 1) of ``key``, a config key path, in the YAML file ``path``; None when the file
     does not hold the whole path or cannot be read; 0 when a merge key (``<<:``) on the path may bring
     it in, so that the file's line cannot be told."""
+    return _line_in(_composed(path), key)
+
+
+def _composed(path: str | Path) -> yaml.Node | None:
+    """The YAML file's node tree (None when it cannot be read)."""
     try:
-        node = yaml.compose(Path(path).read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
+        return yaml.compose(Path(path).read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
     except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
         return None
+
+
+def _line_in(node: yaml.Node | None, key: tuple) -> int | None:
+    """:func:`key_line` in a composed file."""
     line = None
     for part in key:
         if isinstance(node, yaml.MappingNode):
@@ -412,6 +422,8 @@ def _is_key(node: yaml.Node, part) -> bool:
     """Whether a mapping key's node reads as the key ``part`` (``yes:`` as True, ``~:`` as None, ``1:`` as 1)."""
     if not isinstance(node, yaml.ScalarNode):
         return False
+    if isinstance(part, str) and node.tag == "tag:yaml.org,2002:str":
+        return node.value == part
     try:
         value = yaml.SafeLoader("").construct_object(node)
     except yaml.YAMLError:
@@ -438,25 +450,32 @@ def located(err: ConfigError, paths: list[str | Path], command_line: Mapping | N
     that hold its key (``config.yaml:14: sessions.m1.raw: file not found: ...``): the last of ``paths``
     that holds it, as a later config file overrides an earlier one. A message stays as it is where no
     file holds its key, where the key comes from ``command_line`` (the ``--config`` values, which
-    override every file) or where a merge key makes its line unknown."""
-    told = [err, *err.more]
-    lines = [_located(problem, paths, command_line) for problem in told[:MAX_TOLD]]
-    if len(told) > MAX_TOLD:
-        lines.append(f"config: {len(told) - MAX_TOLD} more problems (fix these and run again)")
+    override every file) or where a merge key makes its line unknown. The first MAX_TOLD problems are
+    told, in the order of the files and of the lines in them (the messages without one last)."""
+    files = [(path, _composed(path)) for path in paths]
+    problems = (err, *err.more)
+    told = sorted((_place(problem, files, command_line) for problem in problems[:MAX_TOLD]), key=lambda p: p[:2])
+    lines = [text for _file, _line, text in told]
+    if len(problems) > MAX_TOLD:
+        more = len(problems) - MAX_TOLD
+        lines.append(f"config: {more} more problem{'s' if more > 1 else ''} (fix these and run again)")
     return "\n".join(lines)
 
 
-def _located(err: ConfigError, paths: list[str | Path], command_line: Mapping | None) -> str:
-    message = str(err)
+def _place(err: ConfigError, files: list, command_line: Mapping | None) -> tuple[int, int, str]:
+    """(index of the file, line, message led by them) of a problem; past every file where no file holds
+    its key."""
+    message, nowhere = str(err), (len(files), 0, str(err))
     if not err.key or _sets(command_line or {}, err.key):
-        return message
-    for path in reversed(paths):
-        line = key_line(path, err.key)
+        return nowhere
+    for index in reversed(range(len(files))):
+        path, node = files[index]
+        line = _line_in(node, err.key)
         if line == 0:
-            return message
+            return nowhere
         if line is not None:
-            return f"{path}:{line}: {message.removeprefix('config: ')}"
-    return message
+            return index, line, f"{path}:{line}: {message.removeprefix('config: ')}"
+    return nowhere
 
 
 # --- defaults and settings ------------------------------------------------------------------------

@@ -17,7 +17,7 @@ import re
 from pathlib import Path
 
 from allanflow.errors import ConfigError
-from allanflow.runtime.config import validate
+from allanflow.runtime.config import located, validate
 
 RAW_SUFFIXES = (".gz", ".log", ".txt", ".csv", ".tsv", ".dat", ".bag", ".mcap", ".db3")
 
@@ -246,7 +246,10 @@ def add_session(
     # checked as the workflow checks it, with the other sessions left out: their files are not this
     # command's business (a config listing sessions recorded elsewhere still takes a new one)
     plain = json.loads(json.dumps(document))  # plain types, as the workflow loads them
-    validate(plain | {"sessions": {session: plain["sessions"][session]}}, base_dir)
+    try:
+        validate(plain | {"sessions": {session: plain["sessions"][session]}}, base_dir)
+    except ConfigError as err:
+        raise ConfigError(located(err, [config_path]), err.key) from None  # its lines in the file as it is
     if check_log:
         _check_log(base_dir, plain["sessions"][session]["raw"], plain["sensors"][sensor])
     _write(config_path, yaml, document)
