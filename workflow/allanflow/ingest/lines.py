@@ -652,9 +652,9 @@ class Rejects:
         self.lines.append(line)
         self.reasons.append(self._shared.setdefault(reason, reason))
 
-    def add_many(self, lines: np.ndarray, reasons: list[str]) -> None:
-        """Lines (1-based, int64) and their reasons, one each."""
-        self.lines.frombytes(np.ascontiguousarray(lines, dtype=np.int64).tobytes())
+    def add_many(self, lines: list[int], reasons: list[str]) -> None:
+        """Lines (1-based) and their reasons, one each."""
+        self.lines.extend(lines)
         shared = self._shared
         self.reasons.extend([shared.setdefault(reason, reason) for reason in reasons])
 
@@ -794,7 +794,7 @@ def parse_lines(store: LineStore, rows: range | np.ndarray, layout: Layout, dupl
             if kind == "reset":
                 resets.append(i + 1)
     rejects = Rejects()
-    rejects.add_many(np.asarray(rejected, dtype=np.int64), reasons)
+    rejects.add_many(rejected, reasons)
     return Parsed(
         {q: np.asarray(v, dtype=np.float64) for q, v in cols.items()},
         np.asarray(kept, dtype=np.int64),

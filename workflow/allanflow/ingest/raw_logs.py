@@ -428,10 +428,9 @@ def check_layout(path: str | Path, sensor: dict) -> list[str]:
                 f"the gzip stream breaks off at line {broken:,} without its end marker: the lines before it are read"
             )
             last -= 1  # that line is rejected
-        written = [i for i in range(first, min(last, first + HEAD_LINES)) if store.raw(i).strip()]
-        short = last - first <= HEAD_LINES  # a log short enough to look for a sample in at once
-        blank = not written and not any(store.raw(i).strip() for i in range(first + HEAD_LINES, last))
-        if (short or blank) and next(pieces, None) is None:
+        blank = not any(store.raw(i).strip() for i in range(first, last))  # stops at the first written line
+        if (blank or last - first <= HEAD_LINES) and next(pieces, None) is None:  # short enough to judge whole
+            written = [i for i in range(first, last) if store.raw(i).strip()]
             parsed = parse_lines(store, written, layout)
             if not parsed.lines.size:
                 notes.append(_no_sample_yet(len(written), parsed))

@@ -453,11 +453,11 @@ def located(err: ConfigError, paths: list[str | Path], command_line: Mapping | N
     override every file) or where a merge key makes its line unknown. The first MAX_TOLD problems are
     told, in the order of the files and of the lines in them (the messages without one last)."""
     files = [(path, _composed(path)) for path in paths]
-    problems = (err, *err.more)
-    told = sorted((_place(problem, files, command_line) for problem in problems[:MAX_TOLD]), key=lambda p: p[:2])
+    found = (err, *err.more)
+    told = sorted((_place(problem, files, command_line) for problem in found[:MAX_TOLD]), key=lambda p: p[:2])
     lines = [text for _file, _line, text in told]
-    if len(problems) > MAX_TOLD:
-        more = len(problems) - MAX_TOLD
+    if len(found) > MAX_TOLD:
+        more = len(found) - MAX_TOLD
         lines.append(f"config: {more} more problem{'s' if more > 1 else ''} (fix these and run again)")
     return "\n".join(lines)
 
@@ -465,7 +465,8 @@ def located(err: ConfigError, paths: list[str | Path], command_line: Mapping | N
 def _place(err: ConfigError, files: list, command_line: Mapping | None) -> tuple[int, int, str]:
     """(index of the file, line, message led by them) of a problem; past every file where no file holds
     its key."""
-    message, nowhere = str(err), (len(files), 0, str(err))
+    message = str(err)
+    nowhere = (len(files), 0, message)
     if not err.key or _sets(command_line or {}, err.key):
         return nowhere
     for index in reversed(range(len(files))):
