@@ -107,4 +107,5 @@ nav:
   - Development:
       - development/index.md
       - An upstream Snakemake report: development/upstream-snakemake.md
+      - An upstream SLURM plugin report: development/upstream-slurm-plugin.md
       - Changelog: changelog.md

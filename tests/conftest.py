@@ -39,6 +39,21 @@ def environment_changes(before: dict[str, str], cwd: str, path: list[str]) -> li
     return changes
 
 
+@pytest.fixture(scope="session", autouse=True)
+def slurm_clients_without_a_controller():
+    """Where SLURM's clients are installed (CI installs them for the cluster test), every command the
+    suite starts sees an empty SLURM config, so that `scontrol` fails at once as on a machine without
+    SLURM. The SLURM executor plugin runs ``scontrol show config`` when Snakemake imports it, at every
+    start, and with no controller to answer it waits up to 10 s (docs/development/upstream.md). The
+    cluster test gives its commands the config of the cluster it brings up."""
+    if shutil.which("scontrol") is None:
+        yield
+        return
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("SLURM_CONF", os.devnull)
+        yield
+
+
 @pytest.fixture(autouse=True)
 def environment_unchanged(request):
     """Every later test (and every command it starts) must see the environment the suite started with:
