@@ -69,6 +69,17 @@ def environment_unchanged(request):
         pytest.fail(f"{request.node.nodeid} changed the test process's environment: {', '.join(changes)}")
 
 
+@pytest.fixture
+def short_tmp_path() -> Path:
+    """A fresh folder in the temporary folder, for a worker's socket folder: a Unix socket's path has at
+    most 107 bytes, and pytest's tmp_path can take 90 of them (more under pytest-xdist)."""
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="af-"))
+    yield folder
+    shutil.rmtree(folder, ignore_errors=True)
+
+
 @pytest.fixture(scope="session")
 def repo() -> Path:
     return REPO

@@ -380,11 +380,49 @@ def test_after_ctrl_c_the_screen_tells_the_true_exit_status(tmp_path):
         time.sleep(0.2)
     os.killpg(run.pid, signal.SIGINT)  # what a terminal sends on Ctrl-C
     out, err = run.communicate(timeout=600)
-    assert run.returncode != 0
+    assert run.returncode == 1
     verdict = [line for line in out.splitlines() if line.startswith("  exit status")]
-    assert verdict == [
-        "  exit status 1 (a job failed or the run was stopped: see results/logs and Snakemake's messages above)"
-    ], out[-2000:]
+    # onerror's line, or, where the Ctrl-C landed in Snakemake's own work on a ready job (it then skips
+    # its handlers), the line shown at the interpreter's exit
+    assert verdict in (
+        ["  exit status 1 (a job failed or the run was stopped: see results/logs and Snakemake's messages above)"],
+        ["  exit status 1 (the run was stopped or Snakemake failed: see Snakemake's messages above)"],
+    ), out[-2000:] + err[-2000:]
+    assert "Traceback (most recent call last)" not in err, err[-3000:]  # the worker, which the Ctrl-C reached too
+
+
+PLANTED_FAILURE = """
+
+def planted_failure(wildcards):
+    if os.path.exists("results/m1/samples.parquet"):  # once m1 is ingested: while the run is under way
+        raise RuntimeError("a params function that fails")
+    return ""
+
+
+rule planted:
+    input:
+        "results/m1/samples.parquet",
+    output:
+        "results/planted.txt",
+    params:
+        planted_failure,
+    shell:
+        "touch {output}"
+"""
+
+
+@pytest.mark.slow
+def test_a_run_whose_scheduler_raises_still_shows_its_end(tmp_path):
+    from conftest import snakemake
+
+    root = project(tmp_path)
+    with open(root / "Snakefile", "a") as snakefile:
+        snakefile.write(PLANTED_FAILURE)
+    result = snakemake(root, "results/planted.txt")
+    assert result.returncode == 1 and "InputFunctionException in rule planted" in result.stderr, result.stderr[-3000:]
+    screen = result.stdout[result.stdout.index("allanflow: ") :].splitlines()
+    assert screen[-1] == "  exit status 1 (the run was stopped or Snakemake failed: see Snakemake's messages above)"
+    assert result.stdout.count("  exit status") == 1
 
 
 # --- a results/ the run cannot write ----------------------------------------------------------------

@@ -278,19 +278,19 @@ def test_the_credentials_hold_what_a_process_may_do_beyond_its_user():
         assert credentials["ns_mnt"].startswith("mnt:[")
 
 
-def test_the_socket_folder_prefers_the_users_runtime_folder(tmp_path, monkeypatch):
-    runtime = tmp_path / "runtime"
+def test_the_socket_folder_prefers_the_users_runtime_folder(short_tmp_path, monkeypatch):
+    runtime = short_tmp_path / "runtime"
     runtime.mkdir(mode=0o700)
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
     assert worker.socket_base() == str(runtime)
     runtime.chmod(0o755)  # not private: the temporary folder instead
     monkeypatch.setattr("tempfile.tempdir", None)
-    monkeypatch.setenv("TMPDIR", str(tmp_path))
-    assert worker.socket_base() == str(tmp_path)
+    monkeypatch.setenv("TMPDIR", str(short_tmp_path))
+    assert worker.socket_base() == str(short_tmp_path)
 
 
-def test_a_world_writable_temporary_folder_without_the_sticky_bit_gets_no_worker(tmp_path, monkeypatch):
-    shared = tmp_path / "shared"
+def test_a_world_writable_temporary_folder_without_the_sticky_bit_gets_no_worker(tmp_path, short_tmp_path, monkeypatch):
+    shared = short_tmp_path / "shared"
     shared.mkdir()
     shared.chmod(0o777)
     monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
@@ -338,8 +338,8 @@ def test_a_new_run_removes_the_folders_that_killed_runs_left(tmp_path):
     assert folders["alive"].is_dir() and other.is_dir() and not folders["dead"].exists()
 
 
-def test_a_stopped_worker_leaves_no_folder(tmp_path, monkeypatch):
-    runtime = tmp_path / "runtime"
+def test_a_stopped_worker_leaves_no_folder(tmp_path, short_tmp_path, monkeypatch):
+    runtime = short_tmp_path / "runtime"
     runtime.mkdir(mode=0o700)
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
     monkeypatch.delenv(worker.ENV, raising=False)
@@ -350,8 +350,8 @@ def test_a_stopped_worker_leaves_no_folder(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_a_worker_whose_run_is_killed_removes_its_folder(tmp_path):
-    runtime = tmp_path / "runtime"
+def test_a_worker_whose_run_is_killed_removes_its_folder(tmp_path, short_tmp_path):
+    runtime = short_tmp_path / "runtime"
     runtime.mkdir(mode=0o700)
     env = {k: v for k, v in os.environ.items() if k != worker.ENV} | {"XDG_RUNTIME_DIR": str(runtime)}
     code = (
@@ -455,7 +455,7 @@ def no_worker_with_temporary_folder(folder, tmp_path, monkeypatch) -> str:
     log = tmp_path / "logs" / "worker.log"
     assert worker.start(str(log)) is None and sorted(folder.iterdir()) == before
     (line,) = log_lines(log)
-    assert line.startswith("worker\t\trefused: no folder for its socket that other users cannot replace (")
+    assert line.startswith("worker\t\trefused: no safe folder for its socket (")
     return line
 
 
@@ -490,14 +490,39 @@ def test_a_temporary_folder_of_another_user_gets_no_worker(tmp_path, monkeypatch
     assert f"{theirs} belongs to another user (uid {OTHER_UID})" in line
 
 
-def test_a_sticky_temporary_folder_of_root_or_this_user_is_used(tmp_path, monkeypatch):
-    shared = tmp_path / "sticky"
+def test_a_sticky_temporary_folder_of_root_or_this_user_is_used(short_tmp_path, monkeypatch):
+    shared = short_tmp_path / "sticky"
     shared.mkdir()
     shared.chmod(0o1770)
     monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
     monkeypatch.setenv("TMPDIR", str(shared))
     monkeypatch.setattr("tempfile.tempdir", None)
     assert worker.replaceable_by(str(shared)) is None and worker.socket_base() == str(shared)
+
+
+def test_a_folder_too_deep_for_a_sockets_path_is_passed_over(tmp_path, short_tmp_path, monkeypatch):
+    room = worker.SOCKET_PATH_BYTES - len(f"/{worker.FOLDER_PREFIX}xxxxxxxx/socket~")
+    deep = short_tmp_path / ("d" * (room - len(str(short_tmp_path))))  # one byte too long
+    deep.mkdir(mode=0o700)
+    fits = short_tmp_path / "fits"
+    fits.mkdir(mode=0o700)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(deep))
+    monkeypatch.setenv("TMPDIR", str(fits))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    assert worker.socket_base() == str(fits)  # the runtime folder is too deep: the temporary one
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(deep.with_name(deep.name[:-1])))
+    deep.with_name(deep.name[:-1]).mkdir(mode=0o700)
+    assert worker.socket_base() == str(deep.with_name(deep.name[:-1]))  # one byte less: it fits
+    monkeypatch.delenv("XDG_RUNTIME_DIR")
+    line = no_worker_with_temporary_folder(deep, tmp_path, monkeypatch)
+    assert f"({deep}: too long a path for a socket in it, at most 107 bytes)" in line, line
+    monkeypatch.delenv(worker.ENV, raising=False)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(deep.with_name(deep.name[:-1])))
+    started = worker.start(str(tmp_path / "worker.log"))  # a socket path of exactly 107 bytes serves
+    try:
+        assert started is not None and job_client.private_socket(os.environ[worker.ENV])
+    finally:
+        worker.stop(started)
 
 
 def start_worker_process(socket_path, log, **kwargs) -> subprocess.Popen:

@@ -27,6 +27,7 @@ WORKER = []
 
 onstart:
     unthrottle_local_scheduler()
+    atexit.register(show_the_end_if_unshown)  # summary.smk
     if (
         workflow.local_exec
         and not workflow.deployment_settings.deployment_method

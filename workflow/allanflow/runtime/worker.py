@@ -151,7 +151,7 @@ def startup_variables(env: dict[str, str]) -> dict[str, str]:
 
 def serve(path: str, run_command, log_path: str | None = None) -> None:
     """Listen on the socket at ``path``, import every stage, then fork a child per job connecting to the
-    socket, until the process that started the worker ends (or SIGTERM); the jobs that connect during the
+    socket, until the process that started the worker ends (or SIGTERM, SIGINT); the jobs that connect during the
     imports wait in the socket's queue. The child runs ``run_command(argv)`` (the CLI's own entry point,
     handed in so that this module needs no import of the CLI) and exits with its status. One line per job
     goes to ``log_path``: the command, its exit status, CPU seconds and peak RSS of its child, or why the
@@ -174,12 +174,13 @@ def serve(path: str, run_command, log_path: str | None = None) -> None:
         os.environ.setdefault(name, "1")
     parent = os.getppid()
     variables = startup_variables(os.environ)  # as the worker started (its imports set some: OMP_WAIT_POLICY)
-    warm_up()
-    global WARM
-    WARM = Warm(identity(), variables, code_version(), process_state())
     running: dict[int, tuple[list[str], float]] = {}
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
+    for signum in (signal.SIGTERM, signal.SIGINT):  # a Ctrl-C reaches the run's whole process group
+        signal.signal(signum, lambda signum, frame: sys.exit(0))
+    global WARM
     try:
+        warm_up()
+        WARM = Warm(identity(), variables, code_version(), process_state())
         while os.getppid() == parent:
             ready, _, _ = select.select([listener], [], [], POLL_S)
             if ready:
@@ -598,7 +599,7 @@ def start(log_path: str) -> Worker | None:
     if base is None:
         os.makedirs(os.path.dirname(log_path) or ".", exist_ok=True)
         with open(log_path, "a", encoding="utf-8") as log:
-            _refuse_to_serve(log, f"no folder for its socket that other users cannot replace ({why})")
+            _refuse_to_serve(log, f"no safe folder for its socket ({why})")
         return None
     remove_stale_folders(base)
     folder = tempfile.mkdtemp(prefix=FOLDER_PREFIX, dir=base)  # private (0700): only this user connects
@@ -637,10 +638,23 @@ def _choose_socket_base() -> tuple[str | None, str]:
 
     runtime = os.environ.get("XDG_RUNTIME_DIR")
     if runtime and owned_private_folder(runtime) and replaceable_by(runtime) is None:
-        return os.path.realpath(runtime), ""
+        if _holds_a_socket_path(os.path.realpath(runtime)):
+            return os.path.realpath(runtime), ""
     base = tempfile.gettempdir()
     why = replaceable_by(base)
+    if not why and not _holds_a_socket_path(os.path.realpath(base)):
+        why = f"{os.path.realpath(base)}: too long a path for a socket in it, at most {SOCKET_PATH_BYTES} bytes"
     return (None, why) if why else (os.path.realpath(base), "")
+
+
+SOCKET_PATH_BYTES = 107  # a Unix socket's path: sockaddr_un's 108 bytes with the closing NUL
+
+
+def _holds_a_socket_path(base: str) -> bool:
+    """Whether the socket of a worker folder in ``base`` (bound at its name plus "~") fits a Unix
+    socket's path; tempfile.mkdtemp's names have 8 random characters."""
+    longest = os.path.join(base, f"{FOLDER_PREFIX}{'x' * 8}", "socket~")
+    return len(os.fsencode(longest)) <= SOCKET_PATH_BYTES
 
 
 def replaceable_by(folder: str) -> str | None:
