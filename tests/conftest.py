@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -44,8 +45,8 @@ def slurm_clients_without_a_controller():
     """Where SLURM's clients are installed (CI installs them for the cluster test), every command the
     suite starts sees an empty SLURM config, so that `scontrol` fails at once as on a machine without
     SLURM. The SLURM executor plugin runs ``scontrol show config`` when Snakemake imports it, at every
-    start, and with no controller to answer it waits up to 10 s (docs/development/upstream.md). The
-    cluster test gives its commands the config of the cluster it brings up."""
+    start, and with no controller to answer it waits up to 10 s (docs/development/upstream-slurm-plugin.md).
+    The cluster test gives its commands the config of the cluster it brings up."""
     if shutil.which("scontrol") is None:
         yield
         return
@@ -70,7 +71,7 @@ def environment_unchanged(request):
 
 
 @pytest.fixture
-def short_tmp_path() -> Path:
+def short_tmp_path() -> Iterator[Path]:
     """A fresh folder in the temporary folder, for a worker's socket folder: a Unix socket's path has at
     most 107 bytes, and pytest's tmp_path can take 90 of them (more under pytest-xdist)."""
     import tempfile

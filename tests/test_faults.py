@@ -386,7 +386,7 @@ def test_after_ctrl_c_the_screen_tells_the_true_exit_status(tmp_path):
     # its handlers), the line shown at the interpreter's exit
     assert verdict in (
         ["  exit status 1 (a job failed or the run was stopped: see results/logs and Snakemake's messages above)"],
-        ["  exit status 1 (the run was stopped or Snakemake failed: see Snakemake's messages above)"],
+        ["  exit status non-zero (the run was stopped or Snakemake failed: see Snakemake's messages above)"],
     ), out[-2000:] + err[-2000:]
     assert "Traceback (most recent call last)" not in err, err[-3000:]  # the worker, which the Ctrl-C reached too
 
@@ -421,7 +421,9 @@ def test_a_run_whose_scheduler_raises_still_shows_its_end(tmp_path):
     result = snakemake(root, "results/planted.txt")
     assert result.returncode == 1 and "InputFunctionException in rule planted" in result.stderr, result.stderr[-3000:]
     screen = result.stdout[result.stdout.index("allanflow: ") :].splitlines()
-    assert screen[-1] == "  exit status 1 (the run was stopped or Snakemake failed: see Snakemake's messages above)"
+    assert screen[-1] == (
+        "  exit status non-zero (the run was stopped or Snakemake failed: see Snakemake's messages above)"
+    )
     assert result.stdout.count("  exit status") == 1
 
 

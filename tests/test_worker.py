@@ -501,28 +501,40 @@ def test_a_sticky_temporary_folder_of_root_or_this_user_is_used(short_tmp_path, 
 
 
 def test_a_folder_too_deep_for_a_sockets_path_is_passed_over(tmp_path, short_tmp_path, monkeypatch):
-    room = worker.SOCKET_PATH_BYTES - len(f"/{worker.FOLDER_PREFIX}xxxxxxxx/socket~")
-    deep = short_tmp_path / ("d" * (room - len(str(short_tmp_path))))  # one byte too long
-    deep.mkdir(mode=0o700)
-    fits = short_tmp_path / "fits"
+    room = worker.SOCKET_BASE_BYTES - len(str(short_tmp_path)) - 1  # a name's bytes in short_tmp_path
+    if room < 2:
+        pytest.skip(f"the temporary folder {short_tmp_path} is too deep for this test")
+    fits, deep = short_tmp_path / ("d" * room), short_tmp_path / ("d" * (room + 1))  # 73 bytes, 74
     fits.mkdir(mode=0o700)
+    deep.mkdir(mode=0o700)
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(deep))
     monkeypatch.setenv("TMPDIR", str(fits))
     monkeypatch.setattr("tempfile.tempdir", None)
     assert worker.socket_base() == str(fits)  # the runtime folder is too deep: the temporary one
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(deep.with_name(deep.name[:-1])))
-    deep.with_name(deep.name[:-1]).mkdir(mode=0o700)
-    assert worker.socket_base() == str(deep.with_name(deep.name[:-1]))  # one byte less: it fits
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(fits))
+    assert worker.socket_base() == str(fits)
     monkeypatch.delenv("XDG_RUNTIME_DIR")
     line = no_worker_with_temporary_folder(deep, tmp_path, monkeypatch)
-    assert f"({deep}: too long a path for a socket in it, at most 107 bytes)" in line, line
+    assert f"({deep}: a path of {worker.SOCKET_BASE_BYTES + 1} bytes, too long for a socket's (at most 73))" in line
     monkeypatch.delenv(worker.ENV, raising=False)
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(deep.with_name(deep.name[:-1])))
-    started = worker.start(str(tmp_path / "worker.log"))  # a socket path of exactly 107 bytes serves
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(fits))
+    started = worker.start(str(tmp_path / "worker.log"))  # the socket bound at a path of 107 bytes
     try:
         assert started is not None and job_client.private_socket(os.environ[worker.ENV])
     finally:
         worker.stop(started)
+
+
+def test_a_worker_that_cannot_listen_at_its_path_says_so_and_serves_nothing(tmp_path):
+    folder = tmp_path / ("d" * 100)
+    folder.mkdir(mode=0o700)
+    log = tmp_path / "worker.log"
+    done = subprocess.run(
+        ["allanflow", "worker", f"--socket={folder / 'socket'}", f"--log={log}"], capture_output=True, text=True
+    )
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
+    (line,) = log_lines(log)
+    assert line.startswith(f"worker\t\trefused: it cannot listen at {folder / 'socket'} (")
 
 
 def start_worker_process(socket_path, log, **kwargs) -> subprocess.Popen:

@@ -15,7 +15,7 @@ def run_targets():
 SHOWN = []  # the run's end is on the screen
 
 
-def show_the_end(stopped=None):
+def show_the_end(stopped=None, stopped_status="1"):
     """The end-of-run screen (allanflow.report.summary.finish); returns the run's exit status."""
     end_worker()
     SHOWN.append(True)
@@ -26,6 +26,7 @@ def show_the_end(stopped=None):
         session_sensors(),
         targets=run_targets(),
         stopped=stopped,
+        stopped_status=stopped_status,
     )
 
 
@@ -42,11 +43,15 @@ onerror:
     )
 
 
-def show_the_end_if_unshown():
-    """At the interpreter's exit (registered by onstart, so for a run that started): Snakemake calls
-    neither handler when its scheduler raises, as when a Ctrl-C lands while it works out a ready job's
-    params (an InputFunctionException), and then exits with status 1."""
+def show_the_end_if_unshown(workdir):
+    """At the interpreter's exit (registered by onstart, so for a run that started jobs): Snakemake calls
+    neither handler when its scheduler raises, as on an error in a ready job's params or resources
+    function, or a Ctrl-C that lands while it evaluates a job's resources (an InputFunctionException).
+    Snakemake has left the run's working folder by then (--directory), and its exit status is 1, or
+    that of a Ctrl-C that escaped it."""
     if not SHOWN:
+        os.chdir(workdir)
         show_the_end(
-            "the run was stopped or Snakemake failed: see Snakemake's messages above"
+            "the run was stopped or Snakemake failed: see Snakemake's messages above",
+            stopped_status="non-zero",
         )

@@ -27,7 +27,7 @@ WORKER = []
 
 onstart:
     unthrottle_local_scheduler()
-    atexit.register(show_the_end_if_unshown)  # summary.smk
+    atexit.register(show_the_end_if_unshown, os.getcwd())  # summary.smk
     if (
         workflow.local_exec
         and not workflow.deployment_settings.deployment_method

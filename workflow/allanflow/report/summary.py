@@ -95,9 +95,11 @@ def exit_code(rows: list[dict], fail_run_on: str = "fail") -> int:
     return int(worst >= STATUS_RANK[fail_run_on])
 
 
-def render_text(rows: list[dict], results_dir: str | Path, fail_run_on: str, stopped: str | None = None) -> str:
+def render_text(
+    rows: list[dict], results_dir: str | Path, fail_run_on: str, stopped: str | None = None, stopped_status: str = "1"
+) -> str:
     """The end-of-run screen; ``stopped``: why the run fails whatever the sessions' statuses (a job that
-    crashed, Ctrl-C), which its exit status line then says."""
+    crashed, Ctrl-C), which its exit status line then says, with ``stopped_status``."""
     counts = {s: sum(r["status"] == s for r in rows) for s in (*STATUS_RANK, NOT_CHECKED)}
     unchecked = f", {counts[NOT_CHECKED]} {NOT_CHECKED}" if counts[NOT_CHECKED] else ""
     tally = f"{counts['pass']} pass, {counts['warn']} warn, {counts['fail']} fail{unchecked}"
@@ -115,7 +117,7 @@ def render_text(rows: list[dict], results_dir: str | Path, fail_run_on: str, sto
     if comparison.is_file():
         lines.append(f"  comparison: {comparison}")
     if stopped:
-        lines.append(f"  exit status 1 ({stopped})")
+        lines.append(f"  exit status {stopped_status} ({stopped})")
     else:
         lines.append(f"  exit status {exit_code(rows, fail_run_on)} (fail_run_on: {fail_run_on})")
     return "\n".join(lines) + "\n"
@@ -129,14 +131,16 @@ def finish(
     stream=None,
     targets=(),
     stopped: str | None = None,
+    stopped_status: str = "1",
 ) -> int:
     """Print the end-of-run screen to ``stream`` (stdout) and return the run's exit status: the sessions
-    the run's ``targets`` aim at (see :func:`targeted`); ``stopped``: why the run fails anyway."""
+    the run's ``targets`` aim at (see :func:`targeted`); ``stopped``: why the run fails anyway, its
+    status as the screen gives it ``stopped_status`` (where the caller cannot know it: "non-zero")."""
     import sys
 
     shown, partial = targeted(targets, sessions, str(results_dir))
     rows = collect(results_dir, shown, sensors, partial)
-    (stream or sys.stdout).write(render_text(rows, results_dir, fail_run_on, stopped))
+    (stream or sys.stdout).write(render_text(rows, results_dir, fail_run_on, stopped, stopped_status))
     return 1 if stopped else exit_code(rows, fail_run_on)
 
 

@@ -151,21 +151,25 @@ def startup_variables(env: dict[str, str]) -> dict[str, str]:
 
 def serve(path: str, run_command, log_path: str | None = None) -> None:
     """Listen on the socket at ``path``, import every stage, then fork a child per job connecting to the
-    socket, until the process that started the worker ends (or SIGTERM, SIGINT); the jobs that connect during the
-    imports wait in the socket's queue. The child runs ``run_command(argv)`` (the CLI's own entry point,
-    handed in so that this module needs no import of the CLI) and exits with its status. One line per job
-    goes to ``log_path``: the command, its exit status, CPU seconds and peak RSS of its child, or why the
-    worker refused it. The socket's folder must be this user's alone (a real folder of this user, mode
-    0700) before and after the socket is bound in it, the socket this user's with mode 0600, and every
-    connection must come from this user: otherwise the worker serves nothing (one line in the log). At
-    its end the worker removes its socket's folder."""
+    socket, until the process that started the worker ends (or on SIGTERM or SIGINT); the jobs that
+    connect during the imports wait in the socket's queue. The child runs ``run_command(argv)`` (the
+    CLI's own entry point, handed in so that this module needs no import of the CLI) and exits with its
+    status. One line per job goes to ``log_path``: the command, its exit status, CPU seconds and peak
+    RSS of its child, or why the worker refused it. The socket's folder must be this user's alone (a
+    real folder of this user, mode 0700) before and after the socket is bound in it, the socket this
+    user's with mode 0600, and every connection must come from this user: otherwise the worker serves
+    nothing (one line in the log). At its end the worker removes its socket's folder."""
     log = open(log_path, "a", buffering=1) if log_path else None
     folder = os.path.dirname(path) or "."
     own = private_folder_id(folder)
     if own is None:
         _refuse_to_serve(log, f"its folder {folder} is not a real folder of this user with mode 0700")
         return
-    listener = bind_private(path)
+    try:
+        listener = bind_private(path)
+    except OSError as error:  # a path too long for a socket's, say
+        _refuse_to_serve(log, f"it cannot listen at {path} ({error.strerror or error})")
+        return
     if private_folder_id(folder) != own or not _own_private_socket(path):
         listener.close()  # the folder was swapped or opened: nothing in it is this worker's to remove
         _refuse_to_serve(log, f"its folder {folder} or its socket changed while it was bound")
@@ -175,13 +179,16 @@ def serve(path: str, run_command, log_path: str | None = None) -> None:
     parent = os.getppid()
     variables = startup_variables(os.environ)  # as the worker started (its imports set some: OMP_WAIT_POLICY)
     running: dict[int, tuple[list[str], float]] = {}
-    for signum in (signal.SIGTERM, signal.SIGINT):  # a Ctrl-C reaches the run's whole process group
-        signal.signal(signum, lambda signum, frame: sys.exit(0))
+    # SIGTERM (the run's stop) or SIGINT (a Ctrl-C reaches the run's whole process group): the loop ends
+    # at its next pass, not in the middle of a fork; a child's own handlers replace these (become)
+    stopped: list[int] = []
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda signum, frame: stopped.append(signum))
     global WARM
     try:
         warm_up()
         WARM = Warm(identity(), variables, code_version(), process_state())
-        while os.getppid() == parent:
+        while os.getppid() == parent and not stopped:
             ready, _, _ = select.select([listener], [], [], POLL_S)
             if ready:
                 _accept(listener, running, run_command, log)
@@ -638,23 +645,19 @@ def _choose_socket_base() -> tuple[str | None, str]:
 
     runtime = os.environ.get("XDG_RUNTIME_DIR")
     if runtime and owned_private_folder(runtime) and replaceable_by(runtime) is None:
-        if _holds_a_socket_path(os.path.realpath(runtime)):
+        if len(os.fsencode(os.path.realpath(runtime))) <= SOCKET_BASE_BYTES:
             return os.path.realpath(runtime), ""
-    base = tempfile.gettempdir()
+    base = os.path.realpath(tempfile.gettempdir())
     why = replaceable_by(base)
-    if not why and not _holds_a_socket_path(os.path.realpath(base)):
-        why = f"{os.path.realpath(base)}: too long a path for a socket in it, at most {SOCKET_PATH_BYTES} bytes"
-    return (None, why) if why else (os.path.realpath(base), "")
+    if not why and len(os.fsencode(base)) > SOCKET_BASE_BYTES:
+        why = f"{base}: a path of {len(os.fsencode(base))} bytes, too long for a socket's (at most {SOCKET_BASE_BYTES})"
+    return (None, why) if why else (base, "")
 
 
 SOCKET_PATH_BYTES = 107  # a Unix socket's path: sockaddr_un's 108 bytes with the closing NUL
-
-
-def _holds_a_socket_path(base: str) -> bool:
-    """Whether the socket of a worker folder in ``base`` (bound at its name plus "~") fits a Unix
-    socket's path; tempfile.mkdtemp's names have 8 random characters."""
-    longest = os.path.join(base, f"{FOLDER_PREFIX}{'x' * 8}", "socket~")
-    return len(os.fsencode(longest)) <= SOCKET_PATH_BYTES
+# what is left of it for the folder of the worker's: its own folder is the prefix and mkdtemp's random
+# name (8 characters), the socket bound at "socket~" in it (a worker refuses a path that does not fit)
+SOCKET_BASE_BYTES = SOCKET_PATH_BYTES - len(f"/{FOLDER_PREFIX}xxxxxxxx/socket~")
 
 
 def replaceable_by(folder: str) -> str | None:
