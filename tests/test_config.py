@@ -198,6 +198,21 @@ def test_every_problem_of_a_tier_is_told_at_once_each_on_its_line(repo, tmp_path
     ]
 
 
+def test_every_bad_id_key_and_number_is_told_before_the_schema_is_asked(repo, tmp_path, monkeypatch):
+    monkeypatch.chdir(repo)
+    path = tmp_path / "config.yaml"
+    bad = "  S1:\n    sensor: mpu\n    raw: raw/mpu6050_a.log.gz\n    warmup: .inf\n  12:\n    sensor: mpu\n"
+    path.write_text(PROJECT.replace("  mpu:", "  m p u:").replace("gz\n", "gz\n    lable: x\n") + bad)
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    assert [line.removeprefix(f"{path}:") for line in str(err.value).splitlines()] == [
+        "2: sensors: id 'm p u' may only hold A-Z a-z 0-9 _ . - (at most 64, not starting with . or -)",
+        "10: sessions: ids 's1' and 'S1' differ only in case (one folder)",
+        "13: sessions.S1.warmup: inf is not a finite number",
+        "14: sessions: key 12 must be a string (quote it)",
+    ]  # and not yet the schema's unknown key 'lable' (line 9) nor the unknown sensor
+
+
 def test_the_schemas_problems_are_told_together_before_the_files_are_looked_for(repo, tmp_path, monkeypatch):
     monkeypatch.chdir(repo)
     path = tmp_path / "config.yaml"

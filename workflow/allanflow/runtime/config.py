@@ -215,21 +215,27 @@ def _yaml_float(text: str) -> str:
     return f"{mantissa}e{exponent}" if exponent else mantissa
 
 
-def _walk(value, key: tuple, budget: list[int]):
-    """Every (key path, value) of a config, refusing non-string keys and a size past the bound."""
+class _TooLarge(Exception):
+    """The config expands to more values than MAX_CONFIG_NODES (YAML aliases): no further check."""
+
+
+def _walk(value, key: tuple, budget: list[int], problems: list[ConfigError]):
+    """Every (key path, value) of a config; a key that is not a string is a problem, its value not
+    walked. Raises _TooLarge past the bound."""
     budget[0] -= 1
     if budget[0] < 0:
-        raise ConfigError(f"config: expands to more than {MAX_CONFIG_NODES:,} values (YAML aliases?)")
+        raise _TooLarge
     yield key, value
     if isinstance(value, dict):
         for name, item in value.items():
             if not isinstance(name, str):
                 where = _dotted(key) or "(top level)"
-                raise ConfigError(f"config: {where}: key {name!r} must be a string (quote it)", (*key, name))
-            yield from _walk(item, (*key, name), budget)
+                problems.append(ConfigError(f"config: {where}: key {name!r} must be a string (quote it)", (*key, name)))
+                continue
+            yield from _walk(item, (*key, name), budget, problems)
     elif isinstance(value, list):
         for i, item in enumerate(value):
-            yield from _walk(item, (*key, i), budget)
+            yield from _walk(item, (*key, i), budget, problems)
 
 
 def _dotted(key: tuple) -> str:
@@ -240,34 +246,51 @@ def _dotted(key: tuple) -> str:
     return out
 
 
-def _check_values(config: dict) -> None:
-    for key, value in _walk(config, (), [MAX_CONFIG_NODES]):
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"config: {_dotted(key)}: {value} is not a finite number", key)
-
-
-def _check_ids(config: dict) -> None:
+def _shape_problems(config: dict) -> list[ConfigError]:
+    """The keys that are not strings, the numbers that are not finite and the ids of a bad shape (every
+    one), or the one problem of a config too large to check."""
+    found: list[ConfigError] = []
+    try:
+        for key, value in _walk(config, (), [MAX_CONFIG_NODES], found):
+            if isinstance(value, float) and not math.isfinite(value):
+                found.append(ConfigError(f"config: {_dotted(key)}: {value} is not a finite number", key))
+    except _TooLarge:
+        return [ConfigError(f"config: expands to more than {MAX_CONFIG_NODES:,} values (YAML aliases?)")]
     for section in ("sensors", "sessions"):
         entries = config.get(section)
-        if not isinstance(entries, dict):
-            continue
-        folded: dict[str, str] = {}
-        for name in entries:
-            shown = repr(name)[:80]
-            if not isinstance(name, str) or not ID_PATTERN.fullmatch(name):
-                raise ConfigError(
+        if isinstance(entries, dict):
+            found += _id_problems(section, entries)
+    return found
+
+
+def _id_problems(section: str, entries: dict) -> list[ConfigError]:
+    """Each id of ``section`` that cannot name a folder of results/: its first problem."""
+    found: list[ConfigError] = []
+    folded: dict[str, str] = {}
+    for name in entries:
+        shown, key = repr(name)[:80], (section, name)
+        if not isinstance(name, str):
+            continue  # told by _walk
+        if not ID_PATTERN.fullmatch(name):
+            found.append(
+                ConfigError(
                     f"config: {section}: id {shown} may only hold A-Z a-z 0-9 _ . - (at most 64, not starting "
                     f"with . or -)",
-                    (section, name),
+                    key,
                 )
-            if name.lower() in RESERVED_IDS:
-                raise ConfigError(f"config: {section}: id {shown} is reserved (a folder of results/)", (section, name))
-            if name.lower() in folded:
-                raise ConfigError(
+            )
+        elif name.lower() in RESERVED_IDS:
+            found.append(ConfigError(f"config: {section}: id {shown} is reserved (a folder of results/)", key))
+        elif name.lower() in folded:
+            found.append(
+                ConfigError(
                     f"config: {section}: ids {folded[name.lower()]!r} and {name!r} differ only in case (one folder)",
-                    (section, name),
+                    key,
                 )
+            )
+        else:
             folded[name.lower()] = name
+    return found
 
 
 def _check_raw(sid: str, raw: str, base_dir: Path, folder_ok: bool = False) -> None:
@@ -302,17 +325,15 @@ def validate(config: dict, base_dir: str | Path = ".") -> None:
 def problems(config: dict, base_dir: str | Path = ".") -> list[ConfigError]:
     """The problems of the config that can be told at once, each a ConfigError naming its key.
 
-    In three tiers, each told only when the one before has none: the shape of the ids, keys and numbers
-    (the first such problem); the schema (all of its errors, shallowest first); then each session's
-    sensor and raw file and each csv sensor's cross-checks (all of them).
+    In three tiers, each told only when the one before has none: the shape of the ids, keys and numbers;
+    the schema (its errors, shallowest first); then each session's sensor and raw file and each csv
+    sensor's cross-checks. Each tier tells all of its problems.
     """
     if not isinstance(config, dict):
         return [ConfigError("config: must be a mapping with sensors: and sessions:")]
-    try:
-        _check_values(config)
-        _check_ids(config)
-    except ConfigError as err:
-        return [err]
+    found = _shape_problems(config)
+    if found:
+        return found
     validator = jsonschema.Draft202012Validator(schema())
     errors = sorted(validator.iter_errors(config), key=lambda e: (len(e.absolute_path), str(e.absolute_path)))
     if errors:
