@@ -46,6 +46,19 @@ def test_a_utf16_log_without_a_bom_is_named_as_such(tmp_path):
     )
 
 
+def test_an_ingest_that_fails_leaves_no_reading_thread(tmp_path):
+    # the pieces are read a piece ahead, on a thread: a failure must stop it there and then, not leave it
+    # to the garbage collector (which finalizes at any moment, in any thread: a deadlock was seen)
+    import threading
+
+    path = tmp_path / "prose.log"
+    path.write_text("no sensor wrote this line\n" * 1000)  # read whole, refused by the first piece's layout
+    before = threading.active_count()
+    with pytest.raises(IngestError) as err:
+        ingest(path, MPU)
+    assert threading.active_count() == before, str(err.value)
+
+
 def test_a_file_of_nul_bytes_is_named_as_such(tmp_path):
     path = tmp_path / "zeros.log"
     with open(path, "wb") as zeros:

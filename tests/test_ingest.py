@@ -645,7 +645,8 @@ def test_pieces_end_at_line_ends_and_carry_the_offsets_of_their_lf(
     monkeypatch.setattr(lines, "READ_BYTES", read_bytes)
     path = tmp_path / "p.log"
     path.write_bytes(data)
-    pieces = list(lines.read_ahead(lines.read_pieces(path, chunk_bytes=chunk_bytes)))
+    with lines.read_ahead(lines.read_pieces(path, chunk_bytes=chunk_bytes)) as produced:
+        pieces = list(produced)
     assert b"".join(piece for piece, _ in pieces) == data
     for (piece, lf), (after, _) in zip(pieces, pieces[1:] + [(b"", None)]):
         assert lf.tolist() == [i for i, byte in enumerate(piece) if byte == ord("\n")]
@@ -676,7 +677,8 @@ def test_a_cut_short_gzip_reads_as_its_whole_lines_then_the_marker_of_the_line_i
             list(lines.read_pieces(tmp_path / "p.log.gz", chunk_bytes=chunk_bytes))
         return
     whole = max(text.rfind(b"\n"), text.rfind(b"\r")) + 1  # the text's whole lines (a last CR ends one)
-    pieces = list(lines.read_ahead(lines.read_pieces(tmp_path / "p.log.gz", chunk_bytes=chunk_bytes)))
+    with lines.read_ahead(lines.read_pieces(tmp_path / "p.log.gz", chunk_bytes=chunk_bytes)) as produced:
+        pieces = list(produced)
     assert b"".join(piece for piece, _ in pieces) == text[:whole] + lines.TRUNCATED + text[whole:]
     for piece, lf in pieces:
         assert lf.tolist() == [i for i, byte in enumerate(piece) if byte == ord("\n")]

@@ -9,6 +9,7 @@ separated, prefixed lines, non-UTF-8 text) go through the per-line classifier en
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
 import re
@@ -292,16 +293,29 @@ def _take(pending: bytearray, cut: int, lf_offsets: list[np.ndarray]) -> tuple[b
     return piece, offsets
 
 
-def read_ahead(items: Iterator, ahead: int = 1) -> Iterator:
-    """``items`` produced on a thread ``ahead`` of the consumer: reading and counting the next piece of a
-    file overlaps the work on this one (file reads and gunzip release the GIL). An exception raised
-    while producing an item is raised where that item would have come."""
+@contextlib.contextmanager
+def read_ahead(items: Iterator, ahead: int = 1) -> Iterator[Iterator]:
+    """``items`` produced on a thread ``ahead`` of the consumer (``with read_ahead(items) as produced``):
+    reading and counting the next piece of a file overlaps the work on this one (file reads and gunzip
+    release the GIL). An exception raised while producing an item is raised where that item would have
+    come. However the block ends, the thread has stopped and ``items`` is closed when it is left: a
+    generator holding the thread would be finalized by the garbage collector, at any moment and in any
+    thread, and its wait for the thread can deadlock with a thread being started."""
     done = object()
-    with ThreadPoolExecutor(max_workers=1) as pool:
+    pool = ThreadPoolExecutor(max_workers=1)
+
+    def produced() -> Iterator:
         queued = deque(pool.submit(next, items, done) for _ in range(ahead))
         while (item := queued.popleft().result()) is not done:
             queued.append(pool.submit(next, items, done))
             yield item
+
+    try:
+        yield produced()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        if hasattr(items, "close"):
+            items.close()
 
 
 def _read(stream, size: int, path: Path, started: bool) -> bytes | None:

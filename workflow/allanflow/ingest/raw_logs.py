@@ -361,16 +361,16 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
         from allanflow.ingest import rosbag
 
         return rosbag.ingest_stream(path, sensor, on_samples, lambda rows: on_rejects(rejects_frame(rows)))
-    stores = read_ahead(_line_stores(path, limits["max_line_bytes"]))
-    store = next(stores, None)
-    store = LineStore(b"") if store is None else store
-    layout, first, recognised, meta = _first_layout(store, sensor, path)
-    assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
-    assembler.feed(store, first, recognised)
-    del store
-    for store in stores:
-        store.encoding = meta["encoding"]  # found in the first piece, after this store was made
-        assembler.feed(store, 0, set())
+    with read_ahead(_line_stores(path, limits["max_line_bytes"])) as stores:
+        store = next(stores, None)
+        store = LineStore(b"") if store is None else store
+        layout, first, recognised, meta = _first_layout(store, sensor, path)
+        assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
+        assembler.feed(store, first, recognised)
+        del store
+        for store in stores:
+            store.encoding = meta["encoding"]  # found in the first piece, after this store was made
+            assembler.feed(store, 0, set())
     try:
         return assembler.finish()
     except IngestError as err:
