@@ -512,7 +512,9 @@ def test_a_folder_too_deep_for_a_sockets_path_is_passed_over(tmp_path, short_tmp
     monkeypatch.setattr("tempfile.tempdir", None)
     assert worker.socket_base() == str(fits)  # the runtime folder is too deep: the temporary one
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(fits))
-    assert worker.socket_base() == str(fits)
+    monkeypatch.setenv("TMPDIR", str(short_tmp_path))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    assert worker.socket_base() == str(fits)  # 73 bytes: the runtime folder itself
     monkeypatch.delenv("XDG_RUNTIME_DIR")
     line = no_worker_with_temporary_folder(deep, tmp_path, monkeypatch)
     assert f"({deep}: a path of {worker.SOCKET_BASE_BYTES + 1} bytes, too long for a socket's (at most 73))" in line
