@@ -59,6 +59,19 @@ def test_an_ingest_that_fails_leaves_no_reading_thread(tmp_path):
     assert threading.active_count() == before, str(err.value)
 
 
+def test_an_ingest_refused_pieces_into_the_file_leaves_no_thread(tmp_path, monkeypatch):
+    # later pieces are parsed on threads while the first are assembled: a refusal there stops them all
+    import threading
+
+    monkeypatch.setattr("allanflow.ingest.lines.CHUNK_BYTES", 1000)  # pieces of about 40 lines
+    path = tmp_path / "long.log"
+    path.write_text("\n".join([HEADER] + [f"{i},{i * 10},10,1,-3,16384,-1000,1,2,131" for i in range(4000)]) + "\n")
+    before = threading.active_count()
+    with pytest.raises(IngestError, match="record too large: more than 200 samples") as err:
+        ingest(path, MPU, limits={"max_samples": 200})
+    assert threading.active_count() == before, str(err.value)
+
+
 def test_a_file_of_nul_bytes_is_named_as_such(tmp_path):
     path = tmp_path / "zeros.log"
     with open(path, "wb") as zeros:

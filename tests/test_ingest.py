@@ -631,6 +631,41 @@ def test_a_gzip_broken_before_any_text_is_a_broken_file(tmp_path):
         ingest(tmp_path / "cut.log.gz", MPU)
 
 
+@given(delays=st.lists(st.sampled_from([0.0, 0.001, 0.003]), max_size=12), workers=st.integers(1, 3))
+@settings(max_examples=40, deadline=None)
+def test_pieces_mapped_ahead_come_in_their_order_whichever_call_ends_first(delays, workers):
+    import threading
+    import time
+
+    from allanflow.ingest.lines import mapped_ahead
+
+    def slow_square(k: int) -> int:
+        time.sleep(delays[k])  # a later call may end before an earlier one
+        return k * k
+
+    before = threading.active_count()
+    with mapped_ahead(slow_square, iter(range(len(delays))), workers) as mapped:
+        assert list(mapped) == [(k, k * k) for k in range(len(delays))]
+    assert threading.active_count() == before
+
+
+def test_a_call_mapped_ahead_that_raises_raises_in_its_place_and_stops_the_threads():
+    import threading
+
+    from allanflow.ingest.lines import mapped_ahead
+
+    def refusing_three(k: int) -> int:
+        if k == 3:
+            raise IngestError("piece 3 refused")
+        return k
+
+    before, got = threading.active_count(), []
+    with pytest.raises(IngestError, match="piece 3 refused"):
+        with mapped_ahead(refusing_three, iter(range(100))) as mapped:
+            got.extend(item for item, _ in mapped)
+    assert got == [0, 1, 2] and threading.active_count() == before
+
+
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     data=st.lists(st.sampled_from([b"12,3", b"x", b"\n", b"\r", b"\r\n", b"\x00", b",,"]), max_size=300).map(b"".join),

@@ -14,6 +14,7 @@ import csv
 import os
 import re
 import stat
+import threading
 import warnings
 import zlib
 from array import array
@@ -316,6 +317,34 @@ def read_ahead(items: Iterator, ahead: int = 1) -> Iterator[Iterator]:
         pool.shutdown(wait=True, cancel_futures=True)
         if hasattr(items, "close"):
             items.close()
+
+
+@contextlib.contextmanager
+def mapped_ahead(function, items: Iterator, workers: int = 2) -> Iterator[Iterator]:
+    """``(item, function(item))`` for each of ``items``, in order, with up to ``workers`` calls running at
+    once on threads (``with mapped_ahead(parse, stores) as parsed``): polars' reading of one piece of a
+    file (which releases the GIL) overlaps the Python and numpy work on another, so that every core
+    stays busy. ``items`` is iterated on the consumer's thread. An exception raised by a call is raised
+    where its item would have come. However the block ends, the threads have stopped when it is left."""
+    pool = ThreadPoolExecutor(max_workers=workers)
+
+    def produced() -> Iterator:
+        running: deque = deque()
+        for item in items:
+            running.append((item, pool.submit(function, item)))
+            if len(running) == workers:
+                item, call = running.popleft()
+                yield item, call.result()
+        while running:
+            item, call = running.popleft()
+            yield item, call.result()
+
+    results = produced()
+    try:
+        yield results
+    finally:
+        results.close()
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _read(stream, size: int, path: Path, started: bool) -> bytes | None:
@@ -1246,9 +1275,14 @@ class _CArray:
         return self.array.__arrow_c_array__(requested_schema)
 
 
+# warnings.catch_warnings swaps the process's filters: two threads inside it at once could leave them
+# swapped (see mapped_ahead). One read at a time also leaves polars' own threads to that read.
+_QUIET_READS = threading.Lock()
+
+
 def _read_delimited(data: bytes, **options) -> pl.DataFrame:
     """polars' CSV reader, quiet: on an unbalanced quote it warns, and the caller's row count decides."""
-    with warnings.catch_warnings():
+    with _QUIET_READS, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return pl.read_csv(data, **options)
 

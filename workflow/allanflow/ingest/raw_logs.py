@@ -15,6 +15,7 @@ import math
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,7 @@ from allanflow.ingest.lines import (
     Parsed,
     Rejects,
     as_series,
+    mapped_ahead,
     parse_lines,
     parse_table,
     read_ahead,
@@ -366,11 +368,17 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
         store = LineStore(b"") if store is None else store
         layout, first, recognised, meta = _first_layout(store, sensor, path)
         assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
-        assembler.feed(store, first, recognised)
+
+        def parsed(piece: tuple[LineStore, int, set[int]]) -> Parsed:
+            store, first, _recognised = piece
+            store.encoding = meta["encoding"]  # found in the first piece, after the others were made
+            return parse_table(store, first, layout)
+
+        pieces = chain([(store, first, recognised)], ((later, 0, set()) for later in stores))
         del store
-        for store in stores:
-            store.encoding = meta["encoding"]  # found in the first piece, after this store was made
-            assembler.feed(store, 0, set())
+        with mapped_ahead(parsed, pieces) as parsed_pieces:
+            for (store, first, recognised), parsed_piece in parsed_pieces:
+                assembler.feed(store, parsed_piece, first, recognised)
     try:
         return assembler.finish()
     except IngestError as err:
@@ -571,9 +579,9 @@ class _Assembler:
         self.t_first: float | None = None
         self.t_last: float | None = None
 
-    def feed(self, store: LineStore, first: int, recognised: set[int]) -> None:
-        """One chunk; ``first``: index of its first data line, ``recognised``: its known non-data lines."""
-        parsed = parse_table(store, first, self.layout)
+    def feed(self, store: LineStore, parsed: Parsed, first: int, recognised: set[int]) -> None:
+        """One chunk and its lines as :func:`parse_table` read them; ``first``: index of its first data
+        line, ``recognised``: its known non-data lines."""
         self._drop_duplicate_across_chunks(store, parsed)
         rejects = Rejects()
         for i in range(first):
