@@ -352,7 +352,8 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
     Memory is bounded by the chunk size, whatever the file holds: a line longer than
     ``limits["max_line_bytes"]`` is rejected without being held, and a record of more than
     ``max_samples`` samples (or more than ``max_rejects`` rejected lines, outnumbering the samples) is
-    refused as soon as it gets there.
+    refused as soon as it gets there. At most four pieces are held at once: one being read (a thread of
+    read_ahead), two being parsed (the threads of mapped_ahead) and the one being assembled.
     """
     path = Path(path)
     limits = LIMITS | (limits or {})
