@@ -108,4 +108,5 @@ nav:
       - development/index.md
       - An upstream Snakemake report: development/upstream-snakemake.md
       - An upstream SLURM plugin report: development/upstream-slurm-plugin.md
+      - An upstream polars report: development/upstream-polars-csv.md
       - Changelog: changelog.md

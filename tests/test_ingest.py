@@ -666,6 +666,85 @@ def test_a_call_mapped_ahead_that_raises_raises_in_its_place_and_stops_the_threa
     assert got == [0, 1, 2] and threading.active_count() == before
 
 
+def test_a_failure_of_the_items_mapped_ahead_comes_after_the_items_before_it():
+    from allanflow.ingest.lines import mapped_ahead
+
+    def pieces():
+        yield from range(3)
+        raise IngestError("the file breaks off here")
+
+    got = []
+    with pytest.raises(IngestError, match="breaks off"):
+        with mapped_ahead(lambda k: k * k, pieces()) as mapped:
+            got.extend(mapped)
+    assert got == [(0, 0), (1, 1), (2, 4)]
+
+
+def _gzip_broken_after(text: str, tmp_path) -> object:
+    """A gzip log whose first member holds ``text`` and whose bytes after it are no gzip member."""
+    path = tmp_path / "broken.log.gz"
+    path.write_bytes(gzip.compress(text.encode(), mtime=0) + b"\x1f\x8b\x08\x00" + b"\xff" * 64)
+    return path
+
+
+def test_a_broken_gzip_member_costs_the_rejects_of_no_piece_parsed_before_it(tmp_path, monkeypatch):
+    # the pieces are parsed ahead of their assembly, on two threads: the reader's failure must come after
+    # every piece it read, as it does when they are parsed one at a time
+    import functools
+
+    from allanflow.ingest import lines, raw_logs
+
+    monkeypatch.setattr(lines, "CHUNK_BYTES", 1000)  # pieces of about 40 lines
+    rows = mpu_rows(400)
+    for i in range(5, 400, 10):
+        rows[i] = "FIFO overflow!"
+    path = _gzip_broken_after("\n".join([HEADER, *rows]) + "\n", tmp_path)
+    rejected = {}
+    for workers in (1, 2):
+        monkeypatch.setattr(raw_logs, "mapped_ahead", functools.partial(lines.mapped_ahead, workers=workers))
+        out = tmp_path / str(workers)
+        settings = {"sensor": MPU, "session": "s"}
+        meta = raw_logs.run(str(path), settings, str(out / "s.parquet"), str(out / "r.csv"))
+        assert meta["status"] == "fail" and "broken gzip stream" in meta["reason"]
+        rejected[workers] = pl.read_csv(out / "r.csv")["line"].to_list()
+    # the text of the last piece, still being read when the member broke, is the only one lost
+    assert rejected[2] == rejected[1] == [i + 2 for i in range(5, 400, 10)][: len(rejected[1])]
+    assert len(rejected[1]) >= 36
+
+
+def test_the_first_piece_is_let_go_of_once_assembled(tmp_path, monkeypatch):
+    import weakref
+
+    from allanflow.ingest import lines, raw_logs
+
+    monkeypatch.setattr(lines, "CHUNK_BYTES", 1000)
+    stores = []
+    made = lines.LineStore.__init__
+
+    def remembered(self, *args, **kwargs):
+        made(self, *args, **kwargs)
+        stores.append(weakref.ref(self))
+
+    monkeypatch.setattr(lines.LineStore, "__init__", remembered)
+    alive_at_the_tenth = []
+
+    def on_samples(frame):
+        if len(alive_at_the_tenth) < 10:
+            alive_at_the_tenth.append(stores[0]() is not None)
+
+    path = write(tmp_path, "m.log", "\n".join([HEADER, *mpu_rows(1000)]) + "\n")
+    raw_logs.ingest_stream(path, MPU, on_samples, lambda rejects: None)
+    assert alive_at_the_tenth[0] and not alive_at_the_tenth[-1]
+
+
+def test_a_quoted_csv_cut_short_after_a_quote_rejects_its_last_line(tmp_path):
+    # polars 2.2 panics on a lone quote at the very end of its data (docs/development/upstream-polars-csv.md)
+    text = '"time","acc x","acc y","acc z"\n' + "".join(f'"{i / 50}","{0.1 * i}",0.2,"9.8"\n' for i in range(200))
+    sensor = {"format": "csv", "columns": {"t": "time", "ax": "acc x", "ay": "acc y", "az": "acc z"}}
+    result = ingest(write(tmp_path, "q.csv", text + '"4.0","0.5",0.2,"'), sensor)
+    assert result.samples.height == 200 and [line for line, *_ in result.rejects] == [202] and accounted(result)
+
+
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     data=st.lists(st.sampled_from([b"12,3", b"x", b"\n", b"\r", b"\r\n", b"\x00", b",,"]), max_size=300).map(b"".join),

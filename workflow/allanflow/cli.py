@@ -25,9 +25,14 @@ def info(message: str, *args) -> None:
 
 
 def cmd_ingest(a) -> None:
+    import warnings
+
     from allanflow.ingest import raw_logs
 
-    meta = raw_logs.run(a.raw, a.settings, a.samples, a.rejects)
+    with warnings.catch_warnings():  # entered and left with no other thread running
+        # polars' note on a piece with an unbalanced quote: ingest counts its rows and judges its lines
+        warnings.filterwarnings("ignore", message="CSV malformed", category=UserWarning)
+        meta = raw_logs.run(a.raw, a.settings, a.samples, a.rejects)
     info("ingest %s: %s, %s samples, %s rejects", a.raw, meta["status"], meta.get("n_samples"), meta.get("n_rejects"))
 
 

@@ -14,8 +14,6 @@ import csv
 import os
 import re
 import stat
-import threading
-import warnings
 import zlib
 from array import array
 from collections import deque
@@ -324,26 +322,40 @@ def mapped_ahead(function, items: Iterator, workers: int = 2) -> Iterator[Iterat
     """``(item, function(item))`` for each of ``items``, in order, with up to ``workers`` calls running at
     once on threads (``with mapped_ahead(parse, stores) as parsed``): polars' reading of one piece of a
     file (which releases the GIL) overlaps the Python and numpy work on another, so that every core
-    stays busy. ``items`` is iterated on the consumer's thread. An exception raised by a call is raised
-    where its item would have come. However the block ends, the threads have stopped when it is left."""
+    stays busy. ``items`` is iterated on the consumer's thread. An exception raised by a call, or by
+    ``items``, is raised where its item would have come: after the results of every item before it.
+    However the block ends, the threads have stopped when it is left."""
     pool = ThreadPoolExecutor(max_workers=workers)
+    running: deque = deque()  # (item, its call), in order
+
+    def finished() -> tuple:
+        item, call = running.popleft()
+        return item, call.result()
 
     def produced() -> Iterator:
-        running: deque = deque()
-        for item in items:
+        pending = iter(items)
+        while True:
+            try:
+                item = next(pending)
+            except StopIteration:
+                break
+            except Exception:
+                while running:
+                    yield finished()
+                raise
             running.append((item, pool.submit(function, item)))
+            del item  # held by ``running`` until it is handed out, and by the consumer after
             if len(running) == workers:
-                item, call = running.popleft()
-                yield item, call.result()
+                yield finished()
         while running:
-            item, call = running.popleft()
-            yield item, call.result()
+            yield finished()
 
     results = produced()
     try:
         yield results
     finally:
         results.close()
+        running.clear()
         pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -1275,16 +1287,17 @@ class _CArray:
         return self.array.__arrow_c_array__(requested_schema)
 
 
-# warnings.catch_warnings swaps the process's filters: two threads inside it at once could leave them
-# swapped (see mapped_ahead). One read at a time also leaves polars' own threads to that read.
-_QUIET_READS = threading.Lock()
-
-
 def _read_delimited(data: bytes, **options) -> pl.DataFrame:
-    """polars' CSV reader, quiet: on an unbalanced quote it warns, and the caller's row count decides."""
-    with _QUIET_READS, warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return pl.read_csv(data, **options)
+    """polars' CSV reader of a piece's lines. With a quote character, polars warns ("CSV malformed") on an
+    unbalanced quote: the caller's row count decides, and the stage's command silences that warning
+    (``cli.cmd_ingest``; the pieces are parsed on threads, and the warning filters are the process's).
+
+    polars 2.2 panics on a numeric field that is a lone quote at the very end of the data (a file cut
+    short after a ``"``, with no final newline; docs/development/upstream-polars-csv.md): the data is
+    given a final newline, which ends its last line as a line end would, whatever the version."""
+    if data and not data.endswith(b"\n"):
+        data += b"\n"
+    return pl.read_csv(data, **options)
 
 
 def _duplicates(store: LineStore, kept: pl.DataFrame, lines: np.ndarray, layout: Layout) -> np.ndarray:

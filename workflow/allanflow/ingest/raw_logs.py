@@ -15,7 +15,6 @@ import math
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from itertools import chain
 from pathlib import Path
 
 import numpy as np
@@ -353,7 +352,8 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
     ``limits["max_line_bytes"]`` is rejected without being held, and a record of more than
     ``max_samples`` samples (or more than ``max_rejects`` rejected lines, outnumbering the samples) is
     refused as soon as it gets there. At most four pieces are held at once: one being read (a thread of
-    read_ahead), two being parsed (the threads of mapped_ahead) and the one being assembled.
+    read_ahead), two being parsed (the threads of mapped_ahead) and the one being assembled, with the
+    parsed lines of three.
     """
     path = Path(path)
     limits = LIMITS | (limits or {})
@@ -375,7 +375,7 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
             store.encoding = meta["encoding"]  # found in the first piece, after the others were made
             return parse_table(store, first, layout)
 
-        pieces = chain([(store, first, recognised)], ((later, 0, set()) for later in stores))
+        pieces = _pieces((store, first, recognised), stores)
         del store
         with mapped_ahead(parsed, pieces) as parsed_pieces:
             for (store, first, recognised), parsed_piece in parsed_pieces:
@@ -384,6 +384,15 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
         return assembler.finish()
     except IngestError as err:
         raise _noting_a_break(err, assembler.truncated_at) from None
+
+
+def _pieces(first_piece: tuple[LineStore, int, set[int]], later: Iterator[LineStore]) -> Iterator[tuple]:
+    """The first piece with its first data line and recognised lines, then every later piece (from line 0,
+    none recognised); the first is let go of once it is handed out (a list in a chain would hold it)."""
+    yield first_piece
+    del first_piece
+    for store in later:
+        yield store, 0, set()
 
 
 def _line_stores(path: Path, max_line_bytes: int) -> Iterator[LineStore]:
