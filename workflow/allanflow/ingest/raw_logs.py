@@ -352,8 +352,8 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
     ``limits["max_line_bytes"]`` is rejected without being held, and a record of more than
     ``max_samples`` samples (or more than ``max_rejects`` rejected lines, outnumbering the samples) is
     refused as soon as it gets there. At most four pieces are held at once: one being read (a thread of
-    read_ahead), two being parsed (the threads of mapped_ahead) and the one being assembled, with the
-    parsed lines of three.
+    read_ahead), two being parsed (the threads of mapped_ahead) and the one being assembled; so are the
+    parsed lines of three of them.
     """
     path = Path(path)
     limits = LIMITS | (limits or {})
@@ -371,9 +371,9 @@ def ingest_stream(path: str | Path, sensor: dict, on_samples, on_rejects, limits
         assembler = _Assembler(path, layout, sensor, meta, on_samples, on_rejects, limits)
 
         def parsed(piece: tuple[LineStore, int, set[int]]) -> Parsed:
-            store, first, _recognised = piece
-            store.encoding = meta["encoding"]  # found in the first piece, after the others were made
-            return parse_table(store, first, layout)
+            piece_store, first_data_line, _ = piece
+            piece_store.encoding = meta["encoding"]  # found in the first piece, after the others were made
+            return parse_table(piece_store, first_data_line, layout)
 
         pieces = _pieces((store, first, recognised), stores)
         del store
