@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import zlib
+from pathlib import Path
 
 import numpy as np
 import polars as pl
@@ -680,7 +681,7 @@ def test_a_failure_of_the_items_mapped_ahead_comes_after_the_items_before_it():
     assert got == [(0, 0), (1, 1), (2, 4)]
 
 
-def _gzip_broken_after(text: str, tmp_path) -> object:
+def _gzip_broken_after(text: str, tmp_path) -> Path:
     """A gzip log whose first member holds ``text`` and whose bytes after it are no gzip member."""
     path = tmp_path / "broken.log.gz"
     path.write_bytes(gzip.compress(text.encode(), mtime=0) + b"\x1f\x8b\x08\x00" + b"\xff" * 64)

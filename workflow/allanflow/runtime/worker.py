@@ -645,13 +645,18 @@ def _choose_socket_base() -> tuple[str | None, str]:
 
     runtime = os.environ.get("XDG_RUNTIME_DIR")
     if runtime and owned_private_folder(runtime) and replaceable_by(runtime) is None:
-        if len(os.fsencode(os.path.realpath(runtime))) <= SOCKET_BASE_BYTES:
-            return os.path.realpath(runtime), ""
+        runtime = os.path.realpath(runtime)
+        if _path_bytes(runtime) <= SOCKET_BASE_BYTES:
+            return runtime, ""
     base = os.path.realpath(tempfile.gettempdir())
     why = replaceable_by(base)
-    if not why and len(os.fsencode(base)) > SOCKET_BASE_BYTES:
-        why = f"{base}: a path of {len(os.fsencode(base))} bytes, too long for a socket's (at most {SOCKET_BASE_BYTES})"
+    if not why and _path_bytes(base) > SOCKET_BASE_BYTES:
+        why = f"{base}: a path of {_path_bytes(base)} bytes, too long for a socket's (at most {SOCKET_BASE_BYTES})"
     return (None, why) if why else (base, "")
+
+
+def _path_bytes(path: str) -> int:
+    return len(os.fsencode(path))
 
 
 SOCKET_PATH_BYTES = 107  # a Unix socket's path: sockaddr_un's 108 bytes with the closing NUL
